@@ -1,0 +1,108 @@
+"""The ``gainfield`` command line.
+
+    gainfield demo --scene cabin --out runs/demo      # fly a ring of views, capture RGB-D
+    gainfield scenes                                   # list the shipped scenes
+    gainfield scene-info PATH_OR_NAME [--overrides Y]  # load any scene and describe it
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _set_threads(threads: int | None) -> None:
+    n = threads or max(1, (os.cpu_count() or 2) - 1)  # leave a core to the software renderer
+    os.environ.setdefault("OMP_NUM_THREADS", str(n))
+    try:
+        import torch
+
+        torch.set_num_threads(n)
+    except ImportError:
+        pass
+
+
+def _cmd_demo(args) -> int:
+    from gainfield.diagrams.demo import run_demo
+
+    summary = run_demo(args.scene, args.out, views=args.views, seed=args.seed,
+                       image_scale=args.image_scale, live=args.live)
+    print(json.dumps(summary, indent=2))
+    if args.live:
+        input("Meshcat stays open; press Enter to exit. ")
+    return 0 if summary["views_captured"] == summary["views_planned"] else 1
+
+
+def _cmd_scenes(args) -> int:
+    from gainfield.scene import SHIPPED_DIR, SHIPPED_SCENES
+
+    for name in SHIPPED_SCENES:
+        print(f"{name:10s} {SHIPPED_DIR / name / (name + '.yaml')}")
+    return 0
+
+
+def _cmd_scene_info(args) -> int:
+    import dataclasses
+
+    from gainfield.scene import load_scene
+
+    scene = load_scene(args.scene, overrides=args.overrides)
+    mesh = scene.ground_truth_mesh()
+    info = {"name": scene.name, "source": str(scene.source),
+            "render_files": [str(p.mesh_path) for p in scene.parts if p.mesh_path],
+            "triangles": int(len(mesh.faces)), "bounds": mesh.bounds.tolist(),
+            "config": dataclasses.asdict(scene.config)}
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gainfield", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch/OpenMP threads (default: cores - 1, one is left for "
+                             "the software renderer)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="fly a ring of views around a scene and capture RGB-D "
+                                       "images; writes keyframes and a Meshcat HTML replay")
+    demo.add_argument("--scene", default="cabin",
+                      help="shipped scene name, scene YAML, mesh or SDF/URDF (default: cabin)")
+    demo.add_argument("--out", default="runs/demo", help="results folder (default: runs/demo)")
+    demo.add_argument("--views", type=int, default=8, help="views on the ring (default: 8)")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the depth noise (default: 0)")
+    demo.add_argument("--image-scale", type=float, default=1.0,
+                      help="camera resolution factor, e.g. 0.25 for 100 x 100 (default: 1)")
+    demo.add_argument("--live", action="store_true",
+                      help="serve Meshcat on localhost:7000+ and print its URL")
+    demo.set_defaults(func=_cmd_demo)
+
+    scenes = sub.add_parser("scenes", help="list the shipped scenes")
+    scenes.set_defaults(func=_cmd_scenes)
+
+    info = sub.add_parser("scene-info", help="load a scene (name, YAML, mesh or model file) "
+                                             "and print its description")
+    info.add_argument("scene")
+    info.add_argument("--overrides", default=None, help="YAML file of scene fields to override")
+    info.set_defaults(func=_cmd_scene_info)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    _set_threads(args.threads)
+    from gainfield.scene import SceneError
+
+    try:
+        return args.func(args)
+    except SceneError as e:
+        print(f"gainfield: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gainfield: interrupted; results written so far are kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,72 @@
+"""Typed YAML loading with errors that name the file and the field.
+
+Drake's ``yaml_load_typed`` rejects unknown fields by name, but a wrongly typed value
+comes back as a bare ``ValueError`` ("invalid literal for int() ...").  ``load_typed``
+re-tries the document one key at a time to find the dotted path of the offending field
+and raises a :class:`ConfigError` that names file, field and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file could not be loaded; the message names file and field."""
+
+
+def _field_type(schema, key):
+    if not dataclasses.is_dataclass(schema):
+        return None
+    hints = typing.get_type_hints(schema)
+    return hints.get(key)
+
+
+def _find_bad_field(schema, data: dict, prefix: str = "") -> tuple[str, str] | None:
+    from pydrake.common.yaml import yaml_load_typed
+
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        try:
+            yaml_load_typed(schema=schema, data=yaml.safe_dump({key: value}),
+                            defaults=schema())
+        except Exception as e:  # noqa: BLE001 - any failure pinpoints this key
+            sub = _field_type(schema, key)
+            if isinstance(value, dict) and sub is not None and dataclasses.is_dataclass(sub):
+                inner = _find_bad_field(sub, value, path + ".")
+                if inner is not None:
+                    return inner
+            return path, str(e).strip().splitlines()[0]
+    return None
+
+
+def load_typed(schema, filename: str | Path, defaults=None):
+    """Loads ``filename`` into the dataclass ``schema`` (fields absent keep ``defaults``)."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    filename = Path(filename)
+    if not filename.exists():
+        raise ConfigError(f"{filename}: no such file")
+    text = filename.read_text()
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{filename}: not valid YAML ({e})") from e
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{filename}: expected a mapping of fields at the top level, "
+                          f"got {type(data).__name__}")
+    try:
+        return yaml_load_typed(schema=schema, data=text if text.strip() else "{}",
+                               defaults=defaults if defaults is not None else schema())
+    except Exception as e:  # noqa: BLE001 - Drake raises RuntimeError/ValueError/TypeError
+        found = _find_bad_field(schema, data)
+        if found is not None:
+            field, why = found
+            raise ConfigError(f"{filename}: field '{field}': {why}") from e
+        raise ConfigError(f"{filename}: {e}") from e

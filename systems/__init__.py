@@ -1,0 +1,1 @@
+"""gainfield.systems"""
