@@ -20,10 +20,11 @@ from pydrake.systems.primitives import ConstantValueSource
 from pydrake.common.value import AbstractValue
 
 from gainfield.control import TrackerLimits
-from gainfield.plan import circle_views, views_to_plan
+from gainfield.control import Waypoint
+from gainfield.plan import Plan, circle_views, views_to_plan
 from gainfield.scene import Scene, load_scene
 from gainfield.diagrams.flight import add_flight_stack, initial_state
-from gainfield.diagrams.meshcat_tools import make_meshcat, write_replay
+from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
 
 
 def ring_plan(scene: Scene, count: int):
@@ -41,7 +42,13 @@ def ring_plan(scene: Scene, count: int):
         return views_to_plan(1, views)
     radius = float(np.linalg.norm(p0[:2] - center[:2]))
     start_angle = math.atan2(p0[1] - center[1], p0[0] - center[0])
-    return views_to_plan(1, circle_views(center, radius, p0[2], count, start_angle))
+    # Fly along the ring, not across it: pass points every <= 30 degrees between views
+    # (a chord of 30 degrees dips 3.4% of the radius inside the ring).
+    per_view = max(1, math.ceil(360.0 / count / 30.0))
+    ring = circle_views(center, radius, p0[2], count * per_view, start_angle)
+    waypoints = [Waypoint(p, yaw, pitch, view=(k % per_view == 0))
+                 for k, (p, yaw, pitch) in enumerate(ring)]
+    return Plan(1, waypoints)
 
 
 def scaled_limits(scene: Scene) -> TrackerLimits:
@@ -58,6 +65,7 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
     scene = load_scene(scene_name)
     camera = scene.camera_model().scaled(image_scale) if image_scale != 1.0 else None
     meshcat = make_meshcat(live)
+    frame_scene(meshcat, scene)
     builder = DiagramBuilder()
     limits = scaled_limits(scene)
     from gainfield.systems.capture import CaptureTolerance

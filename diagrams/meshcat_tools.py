@@ -24,3 +24,17 @@ def write_replay(meshcat: Meshcat, path: Path) -> Path:
     path = Path(path)
     path.write_text(meshcat.StaticHtml())
     return path
+
+
+def frame_scene(meshcat: Meshcat, scene) -> None:
+    """Points Meshcat's camera at the scene from above one corner of the flight volume."""
+    import numpy as np
+
+    center = np.array(scene.config.scene_center, float)
+    lo, hi = scene.flight_bounds()
+    r = 0.5 * float(np.max(hi[:2] - lo[:2]))
+    if scene.config.kind == "indoor":
+        eye = center + np.array([0.0, -0.2 * r, 0.4 * (hi[2] - center[2])])
+        meshcat.SetCameraPose(eye, center + np.array([0.0, 0.5 * r, -0.3]))
+        return
+    meshcat.SetCameraPose(center + np.array([1.1 * r, -1.1 * r, 0.9 * r]), center)

@@ -194,6 +194,52 @@ def texture_glass(rng, size=256, base=(0.35, 0.5, 0.6), panes=2) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+def _clip(poly: list, axis: int, bound: float, keep_above: bool) -> list:
+    """Sutherland-Hodgman: the part of a polygon (rows: u, v, x, y, z, nx, ny, nz) on one
+    side of the line uv[axis] = bound."""
+    out = []
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        da, db = a[axis] - bound, b[axis] - bound
+        ina, inb = (da >= 0) if keep_above else (da <= 0), (db >= 0) if keep_above else (db <= 0)
+        if ina:
+            out.append(a)
+        if ina != inb:
+            t = da / (da - db)
+            out.append(a + t * (b - a))
+    return out
+
+
+def _tile_triangle(v, n, uv):
+    """Pieces (positions, normals, local uvs) of one triangle, one per UV unit cell."""
+    lo = np.floor(uv.min(axis=0) + 1e-9).astype(int)
+    hi = np.ceil(uv.max(axis=0) - 1e-9).astype(int)
+    if np.all(hi - lo <= 1):
+        yield v, n, uv - lo
+        return
+    tri = [np.concatenate([uv[k], v[k], n[k]]) for k in range(3)]
+    for i in range(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            poly = tri
+            for axis, bound, above in ((0, i, True), (0, i + 1, False), (1, j, True),
+                                       (1, j + 1, False)):
+                poly = _clip(poly, axis, bound, above)
+                if len(poly) < 3:
+                    break
+            if len(poly) < 3:
+                continue
+            poly = np.array(poly)
+            fan = np.array([[0, k, k + 1] for k in range(1, len(poly) - 1)]).reshape(-1)
+            pts = poly[fan]
+            area = np.linalg.norm(np.cross(pts[1::3, 2:5] - pts[0::3, 2:5],
+                                           pts[2::3, 2:5] - pts[0::3, 2:5]), axis=1)
+            keep = np.repeat(area > 1e-12, 3)
+            pts = pts[keep]
+            if len(pts):
+                normals = pts[:, 5:8] / np.linalg.norm(pts[:, 5:8], axis=1, keepdims=True)
+                yield pts[:, 2:5], normals, np.clip(pts[:, 0:2] - [i, j], 0.0, 1.0)
+
+
 @dataclasses.dataclass
 class Material:
     """A diffuse texture repeated every ``tile`` metres (u and v)."""
@@ -247,7 +293,24 @@ class MeshBuilder:
         self._add(mat, c, np.tile(n, (3, 1)), uv)
 
     def _add(self, mat, v, n, uv):
-        self._parts[mat].append((v, n, uv))
+        """Adds triangles, cut along integer UV lines so every piece's UVs lie in [0, 1].
+
+        Drake 1.51's VTK renderer clamps texture coordinates instead of repeating them
+        (a quad with UVs 0..4 shows the texture once and its edge texels elsewhere), so a
+        texture repeats here by repeating geometry: each triangle is clipped against the
+        unit cells of UV space it covers, and each piece gets its cell's local UVs.
+        Positions and normals are linear in UV over a triangle, so the cut is exact.
+        """
+        v, n, uv = (np.asarray(a, float).reshape(-1, k) for a, k in ((v, 3), (n, 3), (uv, 2)))
+        out_v, out_n, out_uv = [], [], []
+        for t in range(0, len(v), 3):
+            for pv, pn, puv in _tile_triangle(v[t:t + 3], n[t:t + 3], uv[t:t + 3]):
+                out_v.append(pv)
+                out_n.append(pn)
+                out_uv.append(puv)
+        if out_v:
+            self._parts[mat].append((np.concatenate(out_v), np.concatenate(out_n),
+                                     np.concatenate(out_uv)))
 
     # -- primitives ---------------------------------------------------------------------
     def add_box(self, mat: str, lo, hi, faces="+x -x +y -y +z -z", mats: dict | None = None):
