@@ -71,3 +71,28 @@ class KeyframeLog:
     def clear(self) -> None:
         self.keyframes.clear()
         self.missed.clear()
+
+
+class Handle:
+    """A read-only reference to a heavy object (a map, a model, a keyframe log) with a
+    version number, for Drake ports.
+
+    Drake copies port values (and deep-copies Python abstract values); a Handle's copies
+    share the referenced object, so passing a map or a model between systems costs
+    nothing.  Consumers must not modify ``obj``; ``version`` tells them when it changed.
+    """
+
+    __slots__ = ("obj", "version")
+
+    def __init__(self, obj=None, version: int = 0):
+        self.obj = obj
+        self.version = version
+
+    def __copy__(self):
+        return Handle(self.obj, self.version)
+
+    def __deepcopy__(self, memo):
+        return Handle(self.obj, self.version)
+
+    def __repr__(self):
+        return f"Handle({type(self.obj).__name__}, version={self.version})"

@@ -3,8 +3,8 @@
 Inputs: ``state`` (12), ``active_view`` (6, from the tracker), ``color_image``
 (ImageRgba8U), ``depth_image`` (ImageDepth32F, with noise), ``camera_pose``
 (RigidTransform X_WC of the sensor, the pose the vehicle really has).
-Outputs: ``keyframes`` (the shared :class:`~gainfield.plan.KeyframeLog`, a read-only
-handle) and ``capture_count`` (1).
+Outputs: ``keyframes`` (a :class:`~gainfield.plan.Handle` to the shared
+:class:`~gainfield.plan.KeyframeLog`) and ``capture_count`` (1).
 
 A periodic update checks the tolerances (position, yaw, speed); only then are the images
 evaluated, so the renderer runs once per captured view.  The keyframe list is a member
@@ -24,7 +24,7 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from gainfield.camera import CameraModel
 from gainfield.keyframe import Keyframe
-from gainfield.plan import KeyframeLog
+from gainfield.plan import Handle, KeyframeLog
 
 
 @dataclasses.dataclass
@@ -55,9 +55,9 @@ class Capture(LeafSystem):
         # Discrete state: [captured count, number of the last captured view].
         self._count_index = self.DeclareDiscreteState(BasicVector([0.0, -1.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self.CaptureIfHolding)
-        self.DeclareAbstractOutputPort("keyframes", lambda: AbstractValue.Make(self.log),
-                                       self.CalcLog,
-                                       prerequisites_of_calc={self.nothing_ticket()})
+        self.DeclareAbstractOutputPort("keyframes", lambda: AbstractValue.Make(Handle()),
+                                       self.CalcLog, prerequisites_of_calc={
+                                           self.discrete_state_ticket(self._count_index)})
         self.DeclareVectorOutputPort("capture_count", 1, self.CalcCount,
                                      prerequisites_of_calc={
                                          self.discrete_state_ticket(self._count_index)})
@@ -96,7 +96,7 @@ class Capture(LeafSystem):
             [float(len(self.log)), view[0]])
 
     def CalcLog(self, context, output):
-        output.set_value(self.log)
+        output.set_value(Handle(self.log, len(self.log)))
 
     def CalcCount(self, context, output):
         output.SetFromVector([context.get_discrete_state(self._count_index).get_value()[0]])

@@ -1,0 +1,430 @@
+"""Truncated signed distance volume, occupancy map and the queries the planner needs.
+
+Pure numpy (no Drake).  A :class:`TsdfVolume` covers an axis-aligned box with cubic voxels
+of ``voxel_size``; voxel (i, j, k) has its centre at ``origin + (i, j, k) * voxel_size``.
+
+Per voxel it stores only what is needed: the TSDF normalised by the truncation distance
+(float16, in [-1, 1]; voxels without surface evidence read +1), the fusion weight
+(float16: the summed confidence of the observations within the truncation band of a
+surface) and the observation count (uint16: frames that saw the voxel at all, surface or
+free space).  That is 6 bytes a voxel: memory grows as volume / voxel_size^3, e.g.
+10 x 10 x 4 m at 0.1 m is 0.4 M voxels (2.4 MB), at 2 cm 50 M voxels (300 MB).  Integration works on the voxel block of
+the camera's frustum only, in slabs of at most ``chunk_voxels`` voxels, so temporaries stay
+bounded too.
+
+Projective fusion (KinectFusion-style): each voxel centre in the frustum is projected into
+the depth image; the signed distance is the point-to-plane distance n . (V - P) from the
+voxel centre V to the plane of the observed point P with the normal n estimated from the
+depth image (plain projective depth - z where no normal can be estimated: silhouettes,
+grazing surfaces), kept within the truncation band and averaged with the confidence
+cos^2 of the angle between the pixel ray and the normal (0.05 without a normal): a
+grazing view's tangent-plane distance is poor on curved surfaces and frontal views
+dominate.  Space seen in front of a surface
+(beyond the truncation band) and along pixels with no return (+inf) or a return beyond
+the far range ``d_far`` (up to ``d_far``) is *observed free*: it raises the observation
+count but does not average +1 into a voxel that has surface evidence, so free-space rays
+grazing a silhouette do not erode it.  Pixels closer than ``d_near`` (or 0) are ignored.
+
+Occupancy: UNOBSERVED (never observed), OCCUPIED (surface evidence with sdf < half a
+voxel: the surface and the truncation band behind it), EMPTY (observed, not occupied).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from gainfield.camera import CameraModel
+
+UNOBSERVED, EMPTY, OCCUPIED = 0, 1, 2
+
+
+@dataclasses.dataclass
+class ViewCostParams:
+    """Coefficients of the TSDF view cost (higher = the view has more left to see).
+
+    ``kind="reference"`` (the EVPP code): a ray that hits nothing scores
+    ``lambda_u * unobserved_fraction``; a ray that hits a surface at depth d scores
+    ``1 / (1 + lambda_o * d * N_obs)`` with N_obs the hit voxel's observation count.
+    ``kind="paper"`` (the formula commented out of the paper): no hit scores
+    ``min(1, lambda_u * unobserved_fraction^2)``, a hit ``1 / (1 + lambda_o * d^2 * N_obs)``.
+    """
+
+    kind: str = "reference"
+    lambda_u: float = 0.2
+    lambda_o: float = 0.1
+    num_rays: int = 500
+
+    def __post_init__(self):
+        if self.kind not in ("reference", "paper"):
+            raise ValueError(f"ViewCostParams.kind must be 'reference' or 'paper', got '{self.kind}'")
+
+
+@dataclasses.dataclass
+class RayCast:
+    """Result of casting rays from one camera pose through the occupancy map.
+
+    depth: (R,) z-depth of the first occupied voxel (inf if none within range).
+    unobserved: (R,) voxels passed that were unobserved (before the hit).
+    passed: (R,) voxels passed inside the volume (before the hit).
+    hit_count: (R,) observation count of the hit voxel (0 if no hit).
+    """
+
+    depth: np.ndarray
+    unobserved: np.ndarray
+    passed: np.ndarray
+    hit_count: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+
+class TsdfVolume:
+    def __init__(self, lo, hi, voxel_size: float, truncation: float | None = None,
+                 d_near: float = 0.5, d_far: float = 6.0, chunk_voxels: int = 2_000_000,
+                 point_to_plane: bool = True):
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        if voxel_size <= 0:
+            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        if np.any(hi <= lo):
+            raise ValueError(f"volume bounds must have hi > lo, got {lo} .. {hi}")
+        self.voxel_size = float(voxel_size)
+        self.truncation = float(truncation if truncation is not None else 5 * voxel_size)
+        self.d_near, self.d_far = float(d_near), float(d_far)
+        self.dims = np.maximum(1, np.ceil((hi - lo) / voxel_size).astype(int))
+        self.origin = lo + 0.5 * voxel_size  # centre of voxel (0, 0, 0)
+        self.chunk_voxels = int(chunk_voxels)
+        self.point_to_plane = bool(point_to_plane)
+        self.tsdf = np.ones(tuple(self.dims), dtype=np.float16)
+        self.weight = np.zeros(tuple(self.dims), dtype=np.float16)
+        self.count = np.zeros(tuple(self.dims), dtype=np.uint16)
+        self.version = 0
+        self._state_cache: tuple[int, np.ndarray] | None = None
+        self._inflated_cache: dict = {}
+
+    # -- geometry of the grid -------------------------------------------------------------
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.origin - 0.5 * self.voxel_size
+        return lo, lo + self.dims * self.voxel_size
+
+    def nbytes(self) -> int:
+        return self.tsdf.nbytes + self.weight.nbytes + self.count.nbytes
+
+    def index_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel indices (N, 3) of points and whether each lies inside the volume."""
+        idx = np.floor((np.asarray(points, float) - (self.origin - 0.5 * self.voxel_size))
+                       / self.voxel_size).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.dims), axis=-1)
+        return idx, inside
+
+    def centers(self, idx: np.ndarray) -> np.ndarray:
+        return self.origin + np.asarray(idx) * self.voxel_size
+
+    # -- fusion -----------------------------------------------------------------------------
+    def integrate(self, depth: np.ndarray, camera: CameraModel, X_WC: np.ndarray) -> None:
+        """Fuses one depth image (H, W) taken by ``camera`` at pose X_WC (4 x 4)."""
+        depth = np.asarray(depth, np.float32)
+        if depth.shape != (camera.height, camera.width):
+            raise ValueError(f"depth image {depth.shape} does not match the camera "
+                             f"{camera.height} x {camera.width}")
+        R, t = np.asarray(X_WC[:3, :3], float), np.asarray(X_WC[:3, 3], float)
+        # Depth to fuse: invalid near returns are NaN (skipped); no return or beyond the
+        # far range clears space up to d_far and has no surface.
+        d = depth.astype(np.float32, copy=True)
+        no_return = ~np.isfinite(d) | (d > self.d_far)
+        d[no_return] = np.inf
+        d[(d < self.d_near) | np.isnan(depth)] = np.nan
+        block = self._frustum_block(camera, R, t)
+        if block is None:
+            return
+        (i0, i1), (j0, j1), (k0, k1) = block
+        vs = self.voxel_size
+        Rf = R.astype(np.float32)
+        dx = (self.origin[0] + vs * np.arange(i0, i1) - t[0]).astype(np.float32)
+        dy = (self.origin[1] + vs * np.arange(j0, j1) - t[1]).astype(np.float32)
+        dz = (self.origin[2] + vs * np.arange(k0, k1) - t[2]).astype(np.float32)
+        f, cx, cy = np.float32(camera.focal), np.float32(camera.cx), np.float32(camera.cy)
+        trunc = np.float32(self.truncation)
+        nj, nk = j1 - j0, k1 - k0
+        slab = max(1, self.chunk_voxels // max(1, nj * nk))
+        for a in range(0, i1 - i0, slab):
+            b = min(i1 - i0, a + slab)
+            # z in the camera frame of every voxel centre in the slab (separable sum),
+            # then everything else only for the voxels in front of the camera.
+            zc = (Rf[0, 2] * dx[a:b, None, None] + Rf[1, 2] * dy[None, :, None]
+                  + Rf[2, 2] * dz[None, None, :])
+            front = zc > 1e-3
+            z = zc[front]
+            if z.size == 0:
+                continue
+            ii, jj, kk = np.nonzero(front)
+            xdx, ydy, zdz = dx[a:b][ii], dy[jj], dz[kk]
+            xc = Rf[0, 0] * xdx + Rf[1, 0] * ydy + Rf[2, 0] * zdz
+            yc = Rf[0, 1] * xdx + Rf[1, 1] * ydy + Rf[2, 1] * zdz
+            inv = 1.0 / z
+            u = np.rint(f * xc * inv + cx).astype(np.int32)
+            v = np.rint(f * yc * inv + cy).astype(np.int32)
+            ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+            u, v, z, xc, yc = u[ok], v[ok], z[ok], xc[ok], yc[ok]
+            ii, jj, kk = ii[ok] + a + i0, jj[ok] + j0, kk[ok] + k0
+            meas = d[v, u]
+            sdf = meas - z
+            free_ray = np.isinf(meas) & (z <= self.d_far)
+            finite = np.isfinite(meas)
+            seen = free_ray | (finite & (sdf >= -trunc))
+            # Observation count: every voxel seen, surface or free.
+            si, sj, sk = ii[seen], jj[seen], kk[seen]
+            self.count[si, sj, sk] = np.minimum(self.count[si, sj, sk].astype(np.int32) + 1,
+                                                65535).astype(np.uint16)
+            # Candidates for the surface band: projective distance within two truncations
+            # (point-to-plane distance = projective x |cos|; beyond 2 truncations only
+            # views at |cos| < 0.5, whose confidence is < 0.25, would reach the band).
+            cand = np.flatnonzero(finite & (sdf >= -trunc) & (sdf <= 2.0 * trunc))
+            if cand.size == 0:
+                continue
+            sdf_c = sdf[cand]
+            conf = np.ones(cand.size, np.float32)
+            if self.point_to_plane:
+                n, q, ok_plane = self._planes_at(d, camera, v[cand], u[cand])
+                exact = n[:, 0] * xc[cand] + n[:, 1] * yc[cand] + n[:, 2] * z[cand] - q
+                sdf_c = np.where(ok_plane, exact, sdf_c)
+                ray = np.stack([(u[cand] - cx) / f, (v[cand] - cy) / f,
+                                np.ones(cand.size, np.float32)], axis=1)
+                cos = np.abs(np.sum(n * ray, axis=1)) / np.linalg.norm(ray, axis=1)
+                conf = np.where(ok_plane, cos * cos, np.float32(0.05)).astype(np.float32)
+            band = (sdf_c >= -trunc) & (sdf_c <= trunc)
+            si, sj, sk = ii[cand][band], jj[cand][band], kk[cand][band]
+            new = sdf_c[band] / trunc
+            c_new = conf[band]
+            w = self.weight[si, sj, sk].astype(np.float32)
+            old = self.tsdf[si, sj, sk].astype(np.float32)
+            self.tsdf[si, sj, sk] = ((old * w + new * c_new) / (w + c_new)).astype(np.float16)
+            self.weight[si, sj, sk] = np.minimum(w + c_new, 60000.0).astype(np.float16)
+        self.version += 1
+
+    @staticmethod
+    def _planes_at(d: np.ndarray, camera: CameraModel, v: np.ndarray, u: np.ndarray):
+        """The observed surface's plane at pixels (v, u): unit normal n (N, 3, camera
+        frame, facing the camera), offset q = n . P of the back-projected point P, and
+        whether it is usable (both neighbour pairs valid, no depth jump, not grazing:
+        |n . ray| >= 0.2).  The signed distance of a voxel V is n . V - q = n . (V - P).
+        Only the pixels asked for are computed (a coarse map needs a few thousand).
+        """
+        h, w = d.shape
+        f, cx, cy = camera.focal, camera.cx, camera.cy
+        uc = np.clip(u, 1, w - 2)
+        vc = np.clip(v, 1, h - 2)
+
+        def point(vv, uu):
+            z = d[vv, uu].astype(np.float32)
+            return np.stack([(uu - cx) / f * z, (vv - cy) / f * z, z], axis=1)
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            P = point(v, u)
+            du = point(vc, uc + 1) - point(vc, uc - 1)
+            dv = point(vc + 1, uc) - point(vc - 1, uc)
+            n = np.cross(du, dv)
+            n = n / np.linalg.norm(n, axis=1, keepdims=True)
+            n = np.where(np.sum(n * P, axis=1, keepdims=True) > 0, -n, n)
+            ray = P / P[:, 2:3]
+            cos = np.abs(np.sum(n * ray, axis=1)) / np.linalg.norm(ray, axis=1)
+            step = np.maximum(np.linalg.norm(du, axis=1), np.linalg.norm(dv, axis=1))
+            ok = (np.isfinite(cos) & (step < 6.0 * P[:, 2] / f) & (cos >= 0.2)
+                  & (u >= 1) & (u <= w - 2) & (v >= 1) & (v <= h - 2))
+        n = np.where(ok[:, None], n, 0.0).astype(np.float32)
+        q = np.where(ok, np.sum(n * np.nan_to_num(P), axis=1), 0.0).astype(np.float32)
+        return n, q, ok
+
+    def _frustum_block(self, camera: CameraModel, R, t):
+        """Voxel index ranges of the box around the camera frustum out to d_far."""
+        w, h = camera.width, camera.height
+        corners = camera.pixel_rays(np.array([-0.5, w - 0.5, w - 0.5, -0.5]),
+                                    np.array([-0.5, -0.5, h - 0.5, h - 0.5])) * self.d_far
+        pts = np.vstack([t, corners @ R.T + t])
+        lo_idx, _ = self.index_of(pts.min(axis=0))
+        hi_idx, _ = self.index_of(pts.max(axis=0))
+        lo_idx = np.clip(lo_idx - 1, 0, self.dims)
+        hi_idx = np.clip(hi_idx + 2, 0, self.dims)
+        if np.any(hi_idx <= lo_idx):
+            return None
+        return tuple((int(a), int(b)) for a, b in zip(lo_idx, hi_idx))
+
+    # -- occupancy -----------------------------------------------------------------------
+    def states(self) -> np.ndarray:
+        """The occupancy grid (uint8: UNOBSERVED / EMPTY / OCCUPIED), cached per version."""
+        if self._state_cache is not None and self._state_cache[0] == self.version:
+            return self._state_cache[1]
+        observed = self.count > 0
+        occupied = (self.weight > 0) & (self.tsdf.astype(np.float32) * self.truncation
+                                        < 0.5 * self.voxel_size)
+        grid = np.where(occupied, OCCUPIED, np.where(observed, EMPTY, UNOBSERVED)).astype(np.uint8)
+        self._state_cache = (self.version, grid)
+        return grid
+
+    def inflated(self, radius: float, unobserved_too: bool = False) -> np.ndarray:
+        """Boolean grid of voxels within ``radius`` (a ball) of an occupied voxel (and,
+        optionally, of an unobserved one): where the vehicle's centre must not go."""
+        key = (round(radius, 9), unobserved_too, self.version)
+        if key in self._inflated_cache:
+            return self._inflated_cache[key]
+        grid = self.states()
+        blocked = grid == OCCUPIED
+        if unobserved_too:
+            blocked = blocked | (grid == UNOBSERVED)
+        if radius <= 0 or not blocked.any():
+            out = blocked.copy()
+        else:
+            # Distance (in metres) from each voxel centre to the nearest blocked centre.
+            dist = ndimage.distance_transform_edt(~blocked, sampling=self.voxel_size)
+            out = dist <= radius + 1e-9
+        self._inflated_cache = {key: out}
+        return out
+
+    def state_at(self, points: np.ndarray) -> np.ndarray:
+        """State of the voxel holding each point (N,); outside the volume: UNOBSERVED."""
+        pts = np.atleast_2d(np.asarray(points, float))
+        idx, inside = self.index_of(pts)
+        out = np.full(len(pts), UNOBSERVED, np.uint8)
+        g = self.states()
+        i = idx[inside]
+        out[inside] = g[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+    def free_at(self, points: np.ndarray, radius: float = 0.0,
+                unobserved_blocked: bool = True) -> np.ndarray:
+        """True where a point is EMPTY and farther than ``radius`` from occupied space
+        (points outside the volume are never free)."""
+        pts = np.atleast_2d(np.asarray(points, float))
+        idx, inside = self.index_of(pts)
+        out = np.zeros(len(pts), bool)
+        i = idx[inside]
+        blocked = self.inflated(radius)
+        ok = ~blocked[i[:, 0], i[:, 1], i[:, 2]]
+        if unobserved_blocked:
+            ok &= self.states()[i[:, 0], i[:, 1], i[:, 2]] == EMPTY
+        out[inside] = ok
+        return out
+
+    def segments_free(self, p0: np.ndarray, p1: np.ndarray, radius: float = 0.0,
+                      unobserved_blocked: bool = True) -> np.ndarray:
+        """For each segment p0[k] -> p1[k] (N, 3), True when every point on it is free.
+
+        The segment is sampled every half voxel (both ends included), so no voxel it
+        crosses is skipped by more than a corner.
+        """
+        p0 = np.atleast_2d(np.asarray(p0, float))
+        p1 = np.atleast_2d(np.asarray(p1, float))
+        length = np.linalg.norm(p1 - p0, axis=1)
+        n = int(max(2, np.ceil(length.max(initial=0.0) / (0.5 * self.voxel_size)) + 1))
+        s = np.linspace(0.0, 1.0, n)
+        pts = p0[:, None, :] + s[None, :, None] * (p1 - p0)[:, None, :]
+        free = self.free_at(pts.reshape(-1, 3), radius, unobserved_blocked).reshape(len(p0), n)
+        return free.all(axis=1)
+
+    # -- ray casting -------------------------------------------------------------------------
+    def cast_rays(self, X_WC: np.ndarray, rays_C: np.ndarray, max_range: float | None = None,
+                  step: float | None = None) -> RayCast:
+        """Casts rays (R, 3) given in the camera frame from pose X_WC through the map.
+
+        Steps of ``step`` (default one voxel) along each ray out to ``max_range`` (default
+        d_far) metres of range; the first OCCUPIED sample is the hit.
+        """
+        step = step or self.voxel_size
+        max_range = max_range or self.d_far
+        rays = np.asarray(rays_C, float)
+        norms = np.linalg.norm(rays, axis=1)
+        dirs_W = (rays / norms[:, None]) @ np.asarray(X_WC[:3, :3]).T
+        ts = np.arange(1, int(max_range / step) + 1) * step
+        pts = X_WC[:3, 3] + dirs_W[:, None, :] * ts[None, :, None]
+        idx, inside = self.index_of(pts.reshape(-1, 3))
+        g = self.states()
+        states = np.full(len(idx), UNOBSERVED, np.uint8)
+        counts = np.zeros(len(idx), np.uint16)
+        ii = idx[inside]
+        states[inside] = g[ii[:, 0], ii[:, 1], ii[:, 2]]
+        counts[inside] = self.count[ii[:, 0], ii[:, 1], ii[:, 2]]
+        states = states.reshape(len(rays), -1)
+        counts = counts.reshape(len(rays), -1)
+        inside = inside.reshape(len(rays), -1)
+        occ = states == OCCUPIED
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), states.shape[1])
+        before = np.arange(states.shape[1])[None, :] < first[:, None]
+        unobserved = ((states == UNOBSERVED) & inside & before).sum(axis=1)
+        passed = (inside & before).sum(axis=1)
+        rng = np.where(hit, ts[np.minimum(first, len(ts) - 1)], np.inf)
+        z_over_range = 1.0 / norms * rays[:, 2]  # z-depth per metre of range
+        depth = rng * z_over_range
+        hit_count = np.where(hit, counts[np.arange(len(rays)), np.minimum(first, len(ts) - 1)], 0)
+        return RayCast(depth, unobserved, passed, hit_count)
+
+    def view_rays(self, camera: CameraModel, num_rays: int, seed: int = 0) -> np.ndarray:
+        """``num_rays`` pixel rays (camera frame) on a seeded uniform sample of pixels."""
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(-0.5, camera.width - 0.5, num_rays)
+        v = rng.uniform(-0.5, camera.height - 0.5, num_rays)
+        return camera.pixel_rays(u, v)
+
+    def view_depth(self, X_WC: np.ndarray, rays_C: np.ndarray) -> float:
+        """The mean view depth d_v: mean z-depth of the rays whose hit lies in
+        [d_near, d_far] (the paper's S_r); NaN when no ray qualifies."""
+        rc = self.cast_rays(X_WC, rays_C)
+        ok = rc.hit & (rc.depth >= self.d_near) & (rc.depth <= self.d_far)
+        return float(rc.depth[ok].mean()) if ok.any() else float("nan")
+
+    def view_cost(self, X_WC: np.ndarray, rays_C: np.ndarray,
+                  params: ViewCostParams = ViewCostParams()) -> tuple[float, float]:
+        """(TSDF view cost, mean view depth d_v) of one view; see :class:`ViewCostParams`."""
+        rc = self.cast_rays(X_WC, rays_C)
+        frac = np.where(rc.passed > 0, rc.unobserved / np.maximum(rc.passed, 1), 0.0)
+        d = np.where(rc.hit, rc.depth, 0.0)
+        if params.kind == "reference":
+            miss = params.lambda_u * frac
+            hit = 1.0 / (1.0 + params.lambda_o * d * rc.hit_count)
+        else:
+            miss = np.minimum(1.0, params.lambda_u * frac**2)
+            hit = 1.0 / (1.0 + params.lambda_o * d**2 * rc.hit_count)
+        score = np.where(rc.hit, hit, miss)
+        ok = rc.hit & (rc.depth >= self.d_near) & (rc.depth <= self.d_far)
+        d_v = float(rc.depth[ok].mean()) if ok.any() else float("nan")
+        return float(score.mean()), d_v
+
+    # -- surface -----------------------------------------------------------------------------
+    def mesh(self, min_weight: float = 0.5):
+        """Marching-cubes surface (trimesh) of the TSDF, in the world frame.
+
+        Only cubes whose 8 corners all have surface evidence of at least ``min_weight``
+        (about half a frontal observation) are meshed, so the edge of the truncation band
+        behind a surface, next to unobserved space, makes no false surface, and neither
+        do voxels seen only at grazing angles.
+        """
+        import trimesh
+        from skimage import measure
+
+        obs = self.weight >= min_weight
+        cube = obs[:-1, :-1, :-1] & obs[1:, :-1, :-1] & obs[:-1, 1:, :-1] & obs[:-1, :-1, 1:] \
+            & obs[1:, 1:, :-1] & obs[1:, :-1, 1:] & obs[:-1, 1:, 1:] & obs[1:, 1:, 1:]
+        mask = np.zeros_like(obs)
+        mask[:-1, :-1, :-1] = cube
+        vol = self.tsdf.astype(np.float32)
+        if not mask.any() or vol[mask].min() > 0 or vol[mask].max() < 0:
+            return trimesh.Trimesh()
+        try:
+            verts, faces, _, _ = measure.marching_cubes(vol, level=0.0, mask=mask,
+                                                        spacing=(self.voxel_size,) * 3)
+        except (ValueError, RuntimeError):
+            return trimesh.Trimesh()
+        # Each vertex lies on a grid edge: both voxels of that edge must be confident.
+        g = verts / self.voxel_size
+        lo = np.clip(np.floor(g + 1e-6).astype(int), 0, self.dims - 1)
+        hi = np.clip(np.ceil(g - 1e-6).astype(int), 0, self.dims - 1)
+        good = obs[lo[:, 0], lo[:, 1], lo[:, 2]] & obs[hi[:, 0], hi[:, 1], hi[:, 2]]
+        faces = faces[good[faces].all(axis=1)]
+        mesh = trimesh.Trimesh(verts + self.origin, faces, process=False)
+        mesh.remove_unreferenced_vertices()
+        return mesh

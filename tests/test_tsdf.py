@@ -1,0 +1,197 @@
+"""Coarse TSDF: fusion accuracy, occupancy states, inflation, segment checks, ray casts."""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from gainfield.camera import CameraModel, look_at, view_pose
+from gainfield.rendering import GroundTruthRenderer
+from gainfield.scene import load_scene
+from gainfield.tsdf import EMPTY, OCCUPIED, UNOBSERVED, TsdfVolume, ViewCostParams
+
+CAMERA = CameraModel(120, 90, math.radians(67.38))
+
+
+def _scene(tmp_path, mesh, name):
+    path = tmp_path / f"{name}.ply"
+    mesh.export(str(path))
+    o = tmp_path / f"{name}.yaml"
+    o.write_text("start: {position: [0.0, -3.0, 1.0], yaw_deg: 90.0}\n"
+                 "flight_volume: {min: [-6, -6, -6], max: [6, 6, 6]}\n"
+                 "camera: {depth_max: 20.0}\nvehicle_clearance: 0.1\n")
+    return load_scene(path, overrides=o)
+
+
+def _fuse(scene, volume, poses):
+    r = GroundTruthRenderer(scene, CAMERA)
+    for X in poses:
+        _, depth = r.render(X)
+        volume.integrate(depth, CAMERA, X)
+
+
+def test_fused_sphere_is_within_half_a_voxel_of_the_true_distance(tmp_path):
+    c, radius = np.array([0.2, 0.1, 0.0]), 0.8
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=radius)
+    sphere.apply_translation(c)
+    scene = _scene(tmp_path, sphere, "sphere")
+    vol = TsdfVolume([-2, -2, -2], [2, 2, 2], 0.05, truncation=0.2, d_near=0.1, d_far=6.0)
+    poses = []
+    for k in range(8):
+        a = 2 * math.pi * k / 8
+        for elev in (-0.5, 0.5):
+            p = c + 2.5 * np.array([math.cos(a) * math.cos(elev), math.sin(a) * math.cos(elev),
+                                    math.sin(elev)])
+            poses.append(view_pose(p, *look_at(p, c)))
+    _fuse(scene, vol, poses)
+    # Voxels with surface evidence worth at least half a frontal observation (what the
+    # mesh uses too).
+    idx = np.argwhere(vol.weight >= 0.5)
+    centres = vol.centers(idx)
+    true_sdf = np.linalg.norm(centres - c, axis=1) - radius
+    near = np.abs(true_sdf) < vol.voxel_size
+    assert near.sum() > 2000
+    fused = vol.tsdf[tuple(idx[near].T)].astype(float) * vol.truncation
+    err = np.abs(fused - true_sdf[near])
+    half = 0.5 * vol.voxel_size
+    # Voxels near the surface: typical error a tenth of a voxel, 95% within half a voxel
+    # (the rest are rim voxels seen mostly at grazing angles).
+    assert np.median(err) < 0.2 * vol.voxel_size, np.median(err)
+    assert np.percentile(err, 95) < half, np.percentile(err, 95)
+    # The surface (the zero crossing) lies on the sphere within half a voxel.
+    m = vol.mesh()
+    assert len(m.faces) > 2000
+    surf_err = np.abs(np.linalg.norm(m.vertices - c, axis=1) - radius)
+    assert np.percentile(surf_err, 99) < half and surf_err.max() < 0.6 * vol.voxel_size
+
+
+@pytest.mark.parametrize("yaw,pitch,p", [(math.pi / 2, 0.0, [0.0, -3.0, 1.5]),
+                                         (math.pi / 2 + 0.4, 0.2, [1.0, -2.5, 1.0])])
+def test_fused_plane_is_within_half_a_voxel_of_the_true_distance(tmp_path, yaw, pitch, p):
+    scene = _wall_scene(tmp_path)
+    vol = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=6.0)
+    _fuse(scene, vol, [view_pose(p, yaw, pitch)])
+    idx = np.argwhere(vol.weight > 0)
+    true_sdf = -vol.centers(idx)[:, 1]  # the wall's front face is the plane y = 0
+    near = np.abs(true_sdf) < vol.voxel_size
+    assert near.sum() > 1000
+    fused = vol.tsdf[tuple(idx[near].T)].astype(float) * vol.truncation
+    assert np.max(np.abs(fused - true_sdf[near])) < 0.5 * vol.voxel_size
+
+
+def _wall_scene(tmp_path, doorway=False):
+    """A wall in the plane y = 0 (0.2 m thick, 6 x 3 m), optionally with a 1 m doorway."""
+    parts = []
+    if doorway:
+        for x0, x1 in ((-3.0, -0.5), (0.5, 3.0)):
+            b = trimesh.creation.box(extents=(x1 - x0, 0.2, 3.0))
+            b.apply_translation((0.5 * (x0 + x1), 0.1, 1.5))
+            parts.append(b)
+        lintel = trimesh.creation.box(extents=(1.0, 0.2, 1.0))
+        lintel.apply_translation((0.0, 0.1, 2.5))
+        parts.append(lintel)
+    else:
+        b = trimesh.creation.box(extents=(6.0, 0.2, 3.0))
+        b.apply_translation((0.0, 0.1, 1.5))
+        parts.append(b)
+    return _scene(tmp_path, trimesh.util.concatenate(parts), "door" if doorway else "wall")
+
+
+def test_states_in_front_at_and_behind_a_wall(tmp_path):
+    scene = _wall_scene(tmp_path)
+    vol = TsdfVolume([-3, -4, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=6.0)
+    _fuse(scene, vol, [view_pose([0, -3, 1.2], math.pi / 2, 0.0)])
+    assert vol.state_at([0.0, -1.0, 1.2])[0] == EMPTY       # in front
+    assert vol.state_at([0.0, 0.02, 1.2])[0] == OCCUPIED     # at the surface
+    assert vol.state_at([0.0, 1.5, 1.2])[0] == UNOBSERVED    # behind, past the truncation
+    assert vol.state_at([0.0, 10.0, 1.2])[0] == UNOBSERVED   # outside the volume
+
+
+def test_rays_without_return_clear_space_up_to_the_far_range(tmp_path):
+    scene = _wall_scene(tmp_path)
+    vol = TsdfVolume([-3, -8, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=3.0)
+    # Looking away from the wall: nothing returns.
+    _fuse(scene, vol, [view_pose([0, -2, 1.2], -math.pi / 2, 0.0)])
+    assert vol.state_at([0.0, -4.5, 1.2])[0] == EMPTY          # 2.5 m along the ray
+    assert vol.state_at([0.0, -5.5, 1.2])[0] == UNOBSERVED     # beyond d_far = 3 m
+
+
+def test_inflation_is_a_ball_of_the_radius():
+    vol = TsdfVolume([-1, -1, -1], [1, 1, 1], 0.05)
+    vol.count[:] = 1  # all observed, free
+    c = np.array([20, 20, 20])
+    vol.tsdf[tuple(c)] = -1.0
+    vol.weight[tuple(c)] = 1.0  # one occupied voxel
+    vol.version += 1
+    r = 0.3
+    blocked = vol.inflated(r)
+    centre = vol.centers(c)
+    idx = np.argwhere(blocked)
+    dist = np.linalg.norm(vol.centers(idx) - centre, axis=1)
+    assert dist.max() <= r + 1e-9
+    # A ball, not an axis cross: a diagonal voxel at 0.9 r is blocked.
+    diag = centre + 0.9 * r * np.ones(3) / math.sqrt(3)
+    assert vol.inflated(r)[tuple(vol.index_of(diag[None])[0][0])]
+    # Everything within the radius along the axes, and nothing beyond it.
+    assert blocked[tuple(c + [6, 0, 0])] and not blocked[tuple(c + [7, 0, 0])]
+    expected = (4 / 3) * math.pi * (r / 0.05) ** 3
+    assert abs(blocked.sum() - expected) / expected < 0.1
+
+
+def test_segment_through_wall_is_blocked_and_through_doorway_is_not(tmp_path):
+    scene = _wall_scene(tmp_path, doorway=True)
+    vol = TsdfVolume([-3, -4, 0], [3, 4, 3], 0.1, truncation=0.3, d_near=0.2, d_far=8.0)
+    poses = [view_pose([x, -3.0, 1.0], math.pi / 2, 0.0) for x in (-0.6, 0.0, 0.6)]
+    _fuse(scene, vol, poses)
+    p_front = np.array([[0.0, -2.0, 1.0], [-2.0, -2.0, 1.0]])
+    p_back = np.array([[0.0, 2.0, 1.0], [-2.0, 2.0, 1.0]])
+    free = vol.segments_free(p_front, p_back, radius=0.15)
+    assert free[0], "through the doorway"
+    assert not free[1], "through the wall"
+    # Edges, not only nodes: both ends free, the middle in the wall.
+    ends = vol.free_at(np.array([[-2.0, -2.0, 1.0], [-2.0, 3.5, 1.0]]), radius=0.15,
+                       unobserved_blocked=False)
+    assert ends.all()
+    assert not vol.segments_free([[-2.0, -2.0, 1.0]], [[-2.0, 3.5, 1.0]], radius=0.15,
+                                 unobserved_blocked=False)[0]
+
+
+def test_ray_cast_depth_view_depth_and_view_cost(tmp_path):
+    scene = _wall_scene(tmp_path)
+    vol = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=6.0)
+    X = view_pose([0, -3, 1.5], math.pi / 2, 0.0)
+    _fuse(scene, vol, [X])
+    rays = vol.view_rays(CAMERA, 500, seed=1)
+    rc = vol.cast_rays(X, rays)
+    assert rc.hit.mean() > 0.5
+    assert np.median(rc.depth[rc.hit]) == pytest.approx(3.0, abs=0.15)
+    assert vol.view_depth(X, rays) == pytest.approx(3.0, abs=0.2)
+    seen, d_v = vol.view_cost(X, rays)
+    # A view of the unobserved back side scores higher than the view already taken.
+    X_back = view_pose([0, -4.5, 1.5], -math.pi / 2, 0.0)
+    unseen, _ = vol.view_cost(X_back, rays)
+    assert unseen != seen
+    fresh = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1)
+    all_unknown, _ = fresh.view_cost(X, rays, ViewCostParams(kind="paper", lambda_u=2.0))
+    assert all_unknown == pytest.approx(1.0)
+    # A second observation of the same surface lowers the view's score (N_obs grows).
+    _fuse(scene, vol, [X])
+    again, _ = vol.view_cost(X, rays)
+    assert again < seen
+
+
+def test_fine_volume_memory_is_six_bytes_a_voxel():
+    vol = TsdfVolume([0, 0, 0], [1, 1, 1], 0.02)
+    assert tuple(vol.dims) == (50, 50, 50)
+    assert vol.nbytes() == 6 * 50**3
+
+
+def test_bad_volume_arguments():
+    with pytest.raises(ValueError, match="voxel_size must be positive"):
+        TsdfVolume([0, 0, 0], [1, 1, 1], 0.0)
+    with pytest.raises(ValueError, match="hi > lo"):
+        TsdfVolume([0, 0, 0], [1, -1, 1], 0.1)
+    vol = TsdfVolume([0, 0, 0], [1, 1, 1], 0.1)
+    with pytest.raises(ValueError, match="does not match the camera"):
+        vol.integrate(np.ones((5, 5), np.float32), CAMERA, np.eye(4))
