@@ -1,5 +1,6 @@
 """The ``gainfield`` command line.
 
+    gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6
     gainfield demo --scene cabin --out runs/demo      # fly a ring of views, capture RGB-D
     gainfield scenes                                   # list the shipped scenes
     gainfield scene-info PATH_OR_NAME [--overrides Y]  # load any scene and describe it
@@ -33,6 +34,39 @@ def _cmd_demo(args) -> int:
     if args.live:
         input("Meshcat stays open; press Enter to exit. ")
     return 0 if summary["views_captured"] == summary["views_planned"] else 1
+
+
+def _cmd_mission(args) -> int:
+    from gainfield.diagrams.mission import run_mission
+    from gainfield.diagrams.scenario import load_scenario
+
+    s = load_scenario(args.scenario)
+    for field, value in (("scene", args.scene), ("variant", args.variant), ("seed", args.seed),
+                         ("view_budget", args.views), ("image_scale", args.image_scale),
+                         ("sim_time_limit", args.time_limit), ("device", args.device),
+                         ("scene_overrides", args.scene_overrides)):
+        if value is not None:
+            setattr(s, field, value)
+    if args.quick:
+        s.image_scale = min(s.image_scale, 0.25)
+        s.nerf.final_iterations = min(s.nerf.final_iterations, 100)
+        s.nerf.iterations = min(s.nerf.iterations, 5)
+        s.evaluation.heldout_views = min(s.evaluation.heldout_views, 2)
+        s.evaluation.points = min(s.evaluation.points, 20000)
+        s.planner.n_loc = min(s.planner.n_loc, 30)
+        s.planner.mlp_epochs = min(s.planner.mlp_epochs, 100)
+    out = args.out or f"runs/{s.scene if '/' not in s.scene else 'scene'}-{s.variant.lower()}-seed{s.seed}"
+    result = run_mission(s, out, live=args.live, progress=not args.no_progress)
+    ev = result.get("evaluation", {})
+    summary = {k: result.get(k) for k in ("status", "views_captured", "path_length_m",
+                                          "simulated_time_s", "T_GP_s", "min_clearance_m",
+                                          "wall_time_total_s")}
+    summary.update({k: ev.get(k) for k in ("psnr", "ssim", "accuracy_cm", "completion_cm",
+                                          "completion_ratio")})
+    print(json.dumps(summary, indent=2, default=float))
+    if args.live:
+        input("Meshcat stays open; press Enter to exit. ")
+    return 0 if result["status"] in ("view budget captured",) or result["status"].startswith("planner finished") else 1
 
 
 def _cmd_scenes(args) -> int:
@@ -78,6 +112,35 @@ def build_parser() -> argparse.ArgumentParser:
                       help="serve Meshcat on localhost:7000+ and print its URL")
     demo.set_defaults(func=_cmd_demo)
 
+    mission = sub.add_parser(
+        "mission", help="run a closed-loop reconstruction mission and write its results folder",
+        description="Simulate a full mission in closed loop (quadrotor, RGB-D camera, TSDF "
+                    "mapper, online NeRF, gain-field planner, tracker) and evaluate it. "
+                    "Writes metrics.json, keyframes/, trajectory.csv, mesh.ply, heldout/ "
+                    "images, plots and replay.html into --out.")
+    mission.add_argument("--scene", default=None,
+                         help="shipped scene (cabin, childroom, alexander), scene YAML, mesh or "
+                              "SDF/URDF (default: the scenario's, cabin)")
+    mission.add_argument("--variant", default=None, choices=["V1", "V2", "V3", "V4", "V5", "V6"],
+                         help="planner variant of the paper's Table I (default V6, the full method)")
+    mission.add_argument("--seed", type=int, default=None, help="master seed (default 0)")
+    mission.add_argument("--out", default=None,
+                         help="results folder (default runs/<scene>-<variant>-seed<seed>)")
+    mission.add_argument("--scenario", default=None,
+                         help="scenario YAML (fields of gainfield.diagrams.scenario.Scenario)")
+    mission.add_argument("--scene-overrides", default=None, help="YAML of scene fields to override")
+    mission.add_argument("--views", type=int, default=None, help="view budget (default: the scene's)")
+    mission.add_argument("--image-scale", type=float, default=None,
+                         help="camera resolution factor (default 1: 400 x 400)")
+    mission.add_argument("--time-limit", type=float, default=None, help="simulated seconds (default 900)")
+    mission.add_argument("--device", default=None, choices=["auto", "cpu", "cuda"],
+                         help="torch device for the NeRF (default auto)")
+    mission.add_argument("--quick", action="store_true",
+                         help="a small, fast mission (100 x 100 images, short training) to try things")
+    mission.add_argument("--live", action="store_true", help="serve Meshcat live and print its URL")
+    mission.add_argument("--no-progress", action="store_true", help="no progress bar")
+    mission.set_defaults(func=_cmd_mission)
+
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)
 
@@ -92,11 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     _set_threads(args.threads)
+    from gainfield.config_io import ConfigError
     from gainfield.scene import SceneError
 
     try:
         return args.func(args)
-    except SceneError as e:
+    except (SceneError, ConfigError) as e:
         print(f"gainfield: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

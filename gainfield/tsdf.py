@@ -23,7 +23,10 @@ dominate.  Space seen in front of a surface
 (beyond the truncation band) and along pixels with no return (+inf) or a return beyond
 the far range ``d_far`` (up to ``d_far``) is *observed free*: it raises the observation
 count but does not average +1 into a voxel that has surface evidence, so free-space rays
-grazing a silhouette do not erode it.  Pixels closer than ``d_near`` (or 0) are ignored.
+grazing a silhouette do not erode it.  A ray that hit a surface more than two truncations
+behind a voxel carves it: +1 averaged with confidence ``carve_confidence``, which clears
+the truncation band behind thin structures that other views see past.  Pixels closer than
+``d_near`` (or 0) are ignored.
 
 Occupancy: UNOBSERVED (never observed), OCCUPIED (surface evidence with sdf < half a
 voxel: the surface and the truncation band behind it), EMPTY (observed, not occupied).
@@ -86,7 +89,8 @@ class RayCast:
 class TsdfVolume:
     def __init__(self, lo, hi, voxel_size: float, truncation: float | None = None,
                  d_near: float = 0.5, d_far: float = 6.0, chunk_voxels: int = 2_000_000,
-                 point_to_plane: bool = True):
+                 point_to_plane: bool = True, carve_confidence: float = 0.3,
+                 camera_free_radius: float = 0.0):
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         if voxel_size <= 0:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
@@ -99,6 +103,8 @@ class TsdfVolume:
         self.origin = lo + 0.5 * voxel_size  # centre of voxel (0, 0, 0)
         self.chunk_voxels = int(chunk_voxels)
         self.point_to_plane = bool(point_to_plane)
+        self.carve_confidence = float(carve_confidence)
+        self.camera_free_radius = float(camera_free_radius)
         self.tsdf = np.ones(tuple(self.dims), dtype=np.float16)
         self.weight = np.zeros(tuple(self.dims), dtype=np.float16)
         self.count = np.zeros(tuple(self.dims), dtype=np.uint16)
@@ -139,6 +145,8 @@ class TsdfVolume:
         no_return = ~np.isfinite(d) | (d > self.d_far)
         d[no_return] = np.inf
         d[(d < self.d_near) | np.isnan(depth)] = np.nan
+        if self.camera_free_radius > 0:
+            self.mark_free(t, self.camera_free_radius)
         block = self._frustum_block(camera, R, t)
         if block is None:
             return
@@ -181,6 +189,21 @@ class TsdfVolume:
             si, sj, sk = ii[seen], jj[seen], kk[seen]
             self.count[si, sj, sk] = np.minimum(self.count[si, sj, sk].astype(np.int32) + 1,
                                                 65535).astype(np.uint16)
+            # Free-space carving: a ray that passed the voxel and hit a surface more than
+            # two truncations behind it is strong evidence of free space; it averages +1
+            # with a low confidence, which clears the truncation band behind thin
+            # structures (eaves, posts) where other views see through, without eroding
+            # silhouettes (rays with no return do not carve).
+            carve = np.flatnonzero(finite & (sdf > 2.0 * trunc))
+            if carve.size and self.carve_confidence > 0:
+                ci, cj, ck = ii[carve], jj[carve], kk[carve]
+                w = self.weight[ci, cj, ck].astype(np.float32)
+                has = w > 0
+                ci, cj, ck, w = ci[has], cj[has], ck[has], w[has]
+                c_new = np.float32(self.carve_confidence)
+                old = self.tsdf[ci, cj, ck].astype(np.float32)
+                self.tsdf[ci, cj, ck] = ((old * w + c_new) / (w + c_new)).astype(np.float16)
+                self.weight[ci, cj, ck] = np.minimum(w + c_new, 60000.0).astype(np.float16)
             # Candidates for the surface band: projective distance within two truncations
             # (point-to-plane distance = projective x |cos|; beyond 2 truncations only
             # views at |cos| < 0.5, whose confidence is < 0.25, would reach the band).
@@ -239,6 +262,22 @@ class TsdfVolume:
         n = np.where(ok[:, None], n, 0.0).astype(np.float32)
         q = np.where(ok, np.sum(n * np.nan_to_num(P), axis=1), 0.0).astype(np.float32)
         return n, q, ok
+
+    def mark_free(self, center, radius: float) -> None:
+        """Marks the voxels within ``radius`` of ``center`` observed (free space: the
+        camera was there), except those with surface evidence.  The camera sees forward
+        only; without this the space around and behind it would stay unobserved, and a
+        planner that treats unobserved space as blocked could not leave its own position."""
+        c = np.asarray(center, float)
+        lo, _ = self.index_of((c - radius)[None])
+        hi, _ = self.index_of((c + radius)[None])
+        lo = np.clip(lo[0], 0, self.dims - 1)
+        hi = np.clip(hi[0], 0, self.dims - 1)
+        sl = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
+        grids = np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(lo, hi)], indexing="ij")
+        d2 = sum((self.origin[k] + self.voxel_size * grids[k] - c[k]) ** 2 for k in range(3))
+        inside = (d2 <= radius**2) & (self.weight[sl] == 0) & (self.count[sl] == 0)
+        self.count[sl][inside] = 1
 
     def _frustum_block(self, camera: CameraModel, R, t):
         """Voxel index ranges of the box around the camera frustum out to d_far."""
@@ -358,10 +397,51 @@ class TsdfVolume:
         unobserved = ((states == UNOBSERVED) & inside & before).sum(axis=1)
         passed = (inside & before).sum(axis=1)
         rng = np.where(hit, ts[np.minimum(first, len(ts) - 1)], np.inf)
+        rng = self._refine_hits(X_WC[:3, 3], dirs_W, ts, first, hit, rng)
         z_over_range = 1.0 / norms * rays[:, 2]  # z-depth per metre of range
         depth = rng * z_over_range
         hit_count = np.where(hit, counts[np.arange(len(rays)), np.minimum(first, len(ts) - 1)], 0)
         return RayCast(depth, unobserved, passed, hit_count)
+
+    def trilinear_tsdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Trilinearly interpolated signed distance (metres) at points, and whether all 8
+        neighbouring voxels have surface evidence."""
+        g = (np.asarray(points, float) - self.origin) / self.voxel_size
+        i0 = np.floor(g).astype(np.int64)
+        f = g - i0
+        val = np.zeros(len(g))
+        ok = np.ones(len(g), bool)
+        for corner in range(8):
+            off = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
+            idx = i0 + off
+            inside = np.all((idx >= 0) & (idx < self.dims), axis=1)
+            idx = np.clip(idx, 0, self.dims - 1)
+            w = np.prod(np.where(off == 1, f, 1.0 - f), axis=1)
+            val += w * self.tsdf[idx[:, 0], idx[:, 1], idx[:, 2]].astype(float)
+            ok &= inside & (self.weight[idx[:, 0], idx[:, 1], idx[:, 2]] > 0)
+        return val * self.truncation, ok
+
+    def _refine_hits(self, origin, dirs_W, ts, first, hit, rng):
+        """Moves each hit to the zero crossing of the trilinear TSDF between the last
+        free sample and the first occupied one (sub-voxel depth, as KinectFusion's ray
+        casting does); hits whose bracket has no usable crossing keep the coarse range."""
+        k = np.flatnonzero(hit & (first > 0))
+        if k.size == 0:
+            return rng
+        t1 = ts[first[k]]
+        t0 = ts[first[k] - 1]
+        # Search a little further: the first occupied voxel can lie half a voxel before
+        # the surface, so bracket [t0, t1 + voxel].
+        t1 = t1 + self.voxel_size
+        p0 = origin + dirs_W[k] * t0[:, None]
+        p1 = origin + dirs_W[k] * t1[:, None]
+        s0, ok0 = self.trilinear_tsdf(p0)
+        s1, ok1 = self.trilinear_tsdf(p1)
+        good = ok0 & ok1 & (s0 > 0) & (s1 < 0)
+        t = t0 + (t1 - t0) * s0 / np.where(good, s0 - s1, 1.0)
+        out = rng.copy()
+        out[k[good]] = t[good]
+        return out
 
     def view_rays(self, camera: CameraModel, num_rays: int, seed: int = 0) -> np.ndarray:
         """``num_rays`` pixel rays (camera frame) on a seeded uniform sample of pixels."""
@@ -428,3 +508,15 @@ class TsdfVolume:
         mesh = trimesh.Trimesh(verts + self.origin, faces, process=False)
         mesh.remove_unreferenced_vertices()
         return mesh
+
+
+def depth_image(volume: TsdfVolume, camera: CameraModel, X_WC: np.ndarray,
+                chunk: int = 20000) -> np.ndarray:
+    """The z-depth image (H, W) the coarse map predicts for a view (inf: no hit), by ray
+    casting every pixel; the NeRF samples around it at query time."""
+    v, u = np.mgrid[0:camera.height, 0:camera.width]
+    rays = camera.pixel_rays(u.ravel().astype(float), v.ravel().astype(float))
+    out = np.empty(len(rays), np.float32)
+    for a in range(0, len(rays), chunk):
+        out[a:a + chunk] = volume.cast_rays(X_WC, rays[a:a + chunk]).depth
+    return out.reshape(camera.height, camera.width)

@@ -21,7 +21,7 @@ planning:
   d_max: 50.0
   l_view: 20.0
   goal_tolerance: 5.0
-  truncation: 5.0
+  truncation: 3.0   # 3 voxels, as in the small scenes
   inflation: 3.0
 view_budget: 28
 camera: {width: 400, height: 400, fov_y_deg: 67.38, depth_min: 0.5, depth_max: 100.0}

@@ -21,7 +21,8 @@ planning:
   d_max: 3.5
   l_view: 0.6
   goal_tolerance: 0.1
-  truncation: 0.5
+  truncation: 0.3   # reference code: 0.5; 3 voxels keeps thin parts (eaves, posts) from
+                    # casting a 0.5 m occupied band into free space (better ray-cast depth)
   inflation: 0.4
 view_budget: 40
 camera: {width: 400, height: 400, fov_y_deg: 67.38, depth_min: 0.1, depth_max: 10.0}

@@ -1,0 +1,98 @@
+"""NeRF on the cabin from a fixed set of 28 keyframes: held-out PSNR and depth L1 against
+wall time, ms per training step, ms per uncertainty query.
+
+    python benchmarks/nerf_benchmark.py [--budget 300] [--views 8] [--threads 2]
+
+The keyframes are rendered by the project around the building (two rings, 14 azimuths);
+held-out views are a seeded subset of the scene's 200; at query time the NeRF samples
+around the depth the coarse TSDF (fused from the same keyframes) predicts.  Goals on 2
+cores: step <= 60 ms, one view's uncertainty <= 30 ms, PSNR >= 25 dB within 300 s.
+"""
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+
+from gainfield.camera import look_at, view_pose
+from gainfield.keyframe import Keyframe
+from gainfield.metrics import depth_l1, psnr
+from gainfield.nerf import Nerf, config_for_scene, field_box
+from gainfield.rendering import GroundTruthRenderer
+from gainfield.scene import load_scene
+from gainfield.tsdf import TsdfVolume, depth_image
+
+
+def keyframes_around(scene, renderer, n=28):
+    cam = scene.camera_model()
+    c = np.array(scene.config.scene_center)
+    out = []
+    for k in range(n):
+        a = 2 * math.pi * (k // 2) / (n // 2) + (k % 2) * math.pi / (n // 2)
+        radius, height = (3.6, 0.5) if k % 2 == 0 else (3.3, 1.8)
+        p = c + np.array([radius * math.cos(a), radius * math.sin(a), height])
+        X = view_pose(p, *look_at(p, c))
+        rgb, depth = renderer.render(X)
+        out.append(Keyframe(rgb, depth, X, cam.K, float(k), k))
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--budget", type=float, default=300.0, help="training seconds")
+    parser.add_argument("--views", type=int, default=8, help="held-out views evaluated")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    scene = load_scene("cabin")
+    cam = scene.camera_model()
+    renderer = GroundTruthRenderer(scene)
+    kfs = keyframes_around(scene, renderer)
+    p = scene.config.planning
+    lo, hi = scene.flight_bounds()
+    vol = TsdfVolume(lo - [0, 0, 0.6], hi, p.l_res, p.truncation, p.d_n, p.d_f)
+    for kf in kfs:
+        vol.integrate(kf.depth, cam, kf.X_WC)
+    rng = np.random.default_rng(args.seed)
+    views = [scene.heldout_views()[i] for i in sorted(rng.choice(200, args.views, replace=False))]
+    gts = [renderer.render(X) for X in views]
+    guesses = [depth_image(vol, cam, X) for X in views]
+
+    nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed))
+    for kf in kfs:
+        nerf.add_keyframe(kf)
+    print(f"cabin, {len(kfs)} keyframes, {args.views} held-out views, torch threads {args.threads}")
+    print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'depth L1 cm':>11s} {'ms/step':>8s}")
+    checkpoints = [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
+    trained, iters = 0.0, 0
+    for c in checkpoints:
+        t0 = time.perf_counter()
+        n0 = nerf.iteration
+        while trained + (time.perf_counter() - t0) < c:
+            nerf.train_step()
+        dt = time.perf_counter() - t0
+        trained += dt
+        ms = 1000 * dt / max(1, nerf.iteration - n0)
+        ps, dl = [], []
+        for X, (rgb, depth), g in zip(views, gts, guesses):
+            out = nerf.render(cam, X, depth_guess=g)
+            ps.append(psnr(out["rgb"], rgb))
+            dl.append(depth_l1(out["depth"], depth))
+        print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}")
+    t = time.perf_counter()
+    for X in views[:5]:
+        nerf.view_uncertainty(cam, [X])
+    one = 1000 * (time.perf_counter() - t) / 5
+    poses = [scene.heldout_views()[i] for i in range(100)]
+    t = time.perf_counter()
+    nerf.view_uncertainty(cam, poses)
+    hundred = 1000 * (time.perf_counter() - t)
+    print(f"uncertainty query (1000 rays): {one:.1f} ms for one view, {hundred:.0f} ms for 100 views batched")
+    print(f"skipped (non-finite) steps: {nerf.skipped_steps}")
+
+
+if __name__ == "__main__":
+    main()

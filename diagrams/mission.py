@@ -1,0 +1,355 @@
+"""The closed-loop mission: one Diagram from a Scenario, its run, and its results.
+
+Diagram (each box a LeafSystem; see the architecture note):
+
+    QuadrotorPlant -> VehicleGeometry -> SceneGraph -> RgbdSensor -> DepthNoise -> Capture
+    Capture.keyframes -> TsdfMapper.occupancy_map -> GainFieldPlanner.plan -> TrajectoryTracker
+    Capture.keyframes -> NerfTrainer.nerf_field --------^                      |
+    TrajectoryTracker.rotor_thrusts -> QuadrotorPlant      MissionMonitor (clearance)
+
+``run_mission`` simulates until the view budget is captured (or the planner runs out of
+candidates, or the simulated-time limit), then trains the NeRF ``final_iterations`` more
+steps and evaluates: PSNR/SSIM on held-out views, Accuracy/Completion/C.R. of the NeRF
+surface, path length, timing.  An interruption (Ctrl-C, an error, a collision) still
+writes the keyframes, the trajectory and whatever results exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import torch
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, EventStatus
+
+from gainfield import __version__
+from gainfield.control import TrackerLimits
+from gainfield.metrics import mesh_metrics, psnr, ssim
+from gainfield.nerf import Nerf, config_for_scene, field_box
+from gainfield.planner import GainFieldPlanner, PlannerConfig
+from gainfield.scene import Scene, load_scene
+from gainfield.tsdf import TsdfVolume, depth_image
+from gainfield.diagrams.flight import add_flight_stack, initial_state
+from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
+from gainfield.diagrams.scenario import Scenario, validate
+from gainfield.systems.capture import CaptureTolerance
+from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
+from gainfield.systems.mission_monitor import MissionMonitor
+from gainfield.systems.nerf_trainer import NerfTrainer
+from gainfield.systems.tsdf_mapper import TsdfMapper
+
+
+@dataclasses.dataclass
+class Mission:
+    scenario: Scenario
+    scene: Scene
+    diagram: object
+    stack: object
+    mapper: TsdfMapper
+    trainer: NerfTrainer
+    planner: GainFieldPlannerSystem
+    monitor: MissionMonitor
+    meshcat: object
+    view_budget: int
+    per_step: list = dataclasses.field(default_factory=list)
+
+
+def scene_scale(scene: Scene) -> float:
+    return max(1.0, scene.config.planning.l_s / 3.0)
+
+
+def make_volume_factory(scene: Scene):
+    p = scene.config.planning
+    lo, hi = scene.flight_bounds()
+    elo, ehi = scene.evaluation_bounds()
+    lo = np.minimum(lo, elo) - p.l_res
+    hi = np.maximum(hi, ehi) + p.l_res
+    free_radius = p.inflation + 2.0 * p.l_step
+    return lambda: TsdfVolume(lo, hi, p.l_res, p.truncation, p.d_n, p.d_f,
+                              camera_free_radius=free_radius)
+
+
+def build_mission(s: Scenario, meshcat=None) -> Mission:
+    validate(s)
+    scene = load_scene(s.scene, overrides=s.scene_overrides or None)
+    camera = scene.camera_model()
+    if s.image_scale != 1.0:
+        camera = camera.scaled(s.image_scale)
+    k = scene_scale(scene)
+    limits = TrackerLimits(max_speed=s.tracker.max_speed * min(k, 8.0),
+                           max_acceleration=s.tracker.max_acceleration * min(k, 4.0),
+                           max_yaw_rate=s.tracker.max_yaw_rate, hold_time=s.tracker.hold_time)
+    tol = CaptureTolerance(position=s.capture.position * k, yaw_deg=s.capture.yaw_deg,
+                           speed=s.capture.speed * k)
+    builder = DiagramBuilder()
+    stack = add_flight_stack(builder, scene, camera=camera, noise=s.depth_noise or None,
+                             seed=s.seed, limits=limits, tolerance=tol, meshcat=meshcat,
+                             recording=meshcat is not None, view_timeout=s.tracker.view_timeout)
+    mapper = builder.AddSystem(TsdfMapper(make_volume_factory(scene)))
+    mapper.set_name("tsdf_mapper")
+    builder.Connect(stack.capture.GetOutputPort("keyframes"), mapper.keyframes_input)
+
+    n = s.nerf
+    nerf_cfg = config_for_scene(scene, seed=s.seed, rays_per_step=n.rays_per_step,
+                                resolutions=tuple(n.resolutions), channels=n.channels,
+                                uncertainty_rays=n.uncertainty_rays, device=s.device)
+    box = field_box(scene)
+    trainer = builder.AddSystem(NerfTrainer(lambda: Nerf(*box, nerf_cfg), n.period, n.iterations))
+    trainer.set_name("nerf_trainer")
+    builder.Connect(stack.capture.GetOutputPort("keyframes"), trainer.keyframes_input)
+
+    pp = s.planner
+    pcfg = PlannerConfig.for_scene(scene, s.variant, n_loc=pp.n_loc, top_k=pp.top_k,
+                                   filter_rays=pp.filter_rays, uncertainty_rays=pp.uncertainty_rays,
+                                   mlp_width=pp.mlp_width, mlp_layers=pp.mlp_layers,
+                                   mlp_epochs=pp.mlp_epochs, lambda_gain=pp.lambda_gain,
+                                   lambda_rank=pp.lambda_rank, max_expansions=pp.max_expansions,
+                                   seed=s.seed)
+    lo, hi = scene.flight_bounds()
+    core = GainFieldPlanner(pcfg, camera, lo, hi, scene.config.scene_center, scene.config.planning.d_f)
+    budget = s.view_budget or scene.config.view_budget
+    p0, _ = scene.start_pose()
+    planner = builder.AddSystem(GainFieldPlannerSystem(
+        core, budget, p0, seed_count=pp.seed_views, seed_spread=0.4 * scene.config.planning.l_s,
+        indoor=scene.config.kind == "indoor"))
+    planner.set_name("gain_field_planner")
+    builder.Connect(stack.plant.get_output_port(0), planner.state_input)
+    builder.Connect(mapper.GetOutputPort("occupancy_map"), planner.map_input)
+    builder.Connect(trainer.GetOutputPort("nerf_field"), planner.nerf_input)
+    builder.Connect(stack.tracker.GetOutputPort("plan_progress"), planner.progress_input)
+    builder.Connect(planner.GetOutputPort("plan"), stack.tracker.plan_input)
+
+    monitor = builder.AddSystem(MissionMonitor(scene.distance_to_surface,
+                                               collision_radius=0.5 * scene.config.vehicle_clearance))
+    monitor.set_name("mission_monitor")
+    builder.Connect(stack.plant.get_output_port(0), monitor.state_input)
+    diagram = builder.Build()
+    diagram.set_name("gainfield_mission")
+    return Mission(s, scene, diagram, stack, mapper, trainer, planner, monitor, meshcat, budget)
+
+
+def _seed_everything(seed: int, threads: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    n = threads or max(1, os.cpu_count() or 1)
+    torch.set_num_threads(n)
+
+
+def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool = True) -> dict:
+    """Runs a mission and writes its results folder; returns the metrics dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _seed_everything(s.seed, s.torch_threads)
+    meshcat = make_meshcat(live)
+    m = build_mission(s, meshcat)
+    frame_scene(meshcat, m.scene)
+    simulator = Simulator(m.diagram)
+    context = simulator.get_mutable_context()
+    m.stack.plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(m.scene))
+    simulator.set_monitor(lambda ctx: EventStatus.ReachedTermination(m.monitor, "collision")
+                          if m.monitor.collided else EventStatus.Succeeded())
+    meshcat.StartRecording(frames_per_second=10.0)
+    wall0 = time.perf_counter()
+    status = "running"
+    error = None
+    bar = _progress(progress, m.view_budget)
+    try:
+        simulator.Initialize()
+        plan_port = m.planner.GetOutputPort("plan")
+        prog_port = m.stack.tracker.GetOutputPort("plan_progress")
+        while True:
+            t = context.get_time()
+            if t >= s.sim_time_limit:
+                status = "simulated-time limit"
+                break
+            simulator.AdvanceTo(min(s.sim_time_limit, t + 1.0))
+            if m.monitor.collided:
+                status = "collision"
+                break
+            if s.evaluation.per_step and len(m.planner.results) > len(m.per_step):
+                m.per_step.append(_quick_evaluation(m, len(m.planner.results)))
+            plan = plan_port.Eval(m.planner.GetMyContextFromRoot(context))
+            done = prog_port.Eval(m.stack.tracker.GetMyContextFromRoot(context))[2] > 0.5
+            bar(len(m.stack.log), context.get_time(), len(m.planner.results), plan.status)
+            if len(m.stack.log) >= m.view_budget and done:
+                status = "view budget captured"
+                break
+            if plan.status.startswith("done") and done:
+                status = "planner finished: " + plan.status
+                break
+    except KeyboardInterrupt:
+        status = "interrupted"
+    except Exception as e:  # noqa: BLE001 - a crashed mission keeps what it captured
+        status = "error"
+        error = "".join(traceback.format_exception(e))
+    sim_time = context.get_time()
+    flight_wall = time.perf_counter() - wall0
+    m.stack.trace.finish(sim_time)
+    _draw_plans(meshcat, m)
+    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat)
+    if progress:
+        print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
+    return results
+
+
+def _progress(enabled: bool, budget: int):
+    if not enabled:
+        return lambda *a: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=budget, unit="view", desc="views captured", dynamic_ncols=True)
+
+    def update(captured, t, steps, status):
+        bar.n = min(captured, budget)
+        bar.set_postfix_str(f"t_sim={t:.0f}s steps={steps} {status[:24]}")
+        bar.refresh()
+
+    return update
+
+
+def _draw_plans(meshcat, m: Mission) -> None:
+    """Planned paths and candidate views (coloured by gain) of every step, in Meshcat."""
+    from pydrake.geometry import Rgba
+
+    import matplotlib
+
+    cmap = matplotlib.colormaps["viridis"]
+    for k, r in enumerate(m.planner.results):
+        if len(r.path) > 1:
+            meshcat.SetLine(f"/plans/step_{k:03d}/path", r.path.T, 4.0, Rgba(1.0, 0.2, 0.2, 1.0))
+        if r.samples is not None and len(r.samples):
+            colors = np.array([cmap(float(g))[:3] for g in r.sample_gains]).T
+            from pydrake.perception import BaseField, Fields, PointCloud
+
+            cloud = PointCloud(len(r.samples), Fields(BaseField.kXYZs | BaseField.kRGBs))
+            cloud.mutable_xyzs()[:] = r.samples.T
+            cloud.mutable_rgbs()[:] = (255 * colors).astype(np.uint8)
+            meshcat.SetObject(f"/plans/step_{k:03d}/candidates", cloud,
+                              point_size=0.05 * scene_scale(m.scene))
+
+
+def _quick_evaluation(m: Mission, step: int) -> dict:
+    """Cheap per-step quality: PSNR of a few held-out views at reduced resolution, and the
+    completion ratio of a coarse NeRF mesh on fewer points (for the per-step plot)."""
+    from gainfield.rendering import GroundTruthRenderer
+
+    ev, scene = m.scenario.evaluation, m.scene
+    cam = m.stack.camera.scaled(ev.per_step_scale)
+    views = scene.heldout_views()
+    pick = np.linspace(0, len(views) - 1, ev.per_step_views).astype(int)
+    r = GroundTruthRenderer(scene, cam)
+    ps = []
+    for i in pick:
+        rgb, _ = r.render(views[i])
+        pred = m.trainer.nerf.render(cam, views[i], depth_guess=depth_image(m.mapper.volume, cam, views[i]))
+        ps.append(psnr(pred["rgb"], rgb))
+    lo, hi = scene.evaluation_bounds()
+    mesh = m.trainer.nerf.mesh(lo, hi, scene.config.planning.l_res / 2.0)
+    sm = mesh_metrics(mesh, scene, count=ev.per_step_points, seed=0)
+    return {"step": step, "views": len(m.stack.log), "psnr": float(np.mean(ps)),
+            "completion_ratio": sm.completion_ratio, "accuracy_cm": 100 * sm.accuracy}
+
+
+def _evaluate(m: Mission, out: Path) -> dict:
+    from PIL import Image
+
+    s, scene = m.scenario, m.scene
+    nerf = m.trainer.nerf
+    cam = m.stack.camera
+    vol = m.mapper.volume
+    ev = s.evaluation
+    rng = np.random.default_rng(s.seed)
+    all_views = scene.heldout_views()
+    pick = sorted(rng.choice(len(all_views), min(ev.heldout_views, len(all_views)), replace=False))
+    from gainfield.rendering import GroundTruthRenderer
+
+    gt_renderer = GroundTruthRenderer(scene, cam)
+    ps, ss = [], []
+    (out / "heldout").mkdir(exist_ok=True)
+    for j, i in enumerate(pick):
+        X = all_views[i]
+        rgb, _ = gt_renderer.render(X)
+        pred = nerf.render(cam, X, depth_guess=depth_image(vol, cam, X))
+        ps.append(psnr(pred["rgb"], rgb))
+        ss.append(ssim(pred["rgb"], rgb))
+        if j < ev.images_saved:
+            Image.fromarray(np.concatenate([pred["rgb"], rgb], axis=1)).save(
+                out / "heldout" / f"view_{i:03d}_render_vs_truth.png")
+    lo, hi = scene.evaluation_bounds()
+    res = ev.mesh_resolution or scene.config.planning.l_res / 5.0
+    mesh = nerf.mesh(lo, hi, res)
+    if len(mesh.faces):
+        mesh.export(out / "mesh.ply")
+    sm = mesh_metrics(mesh, scene, count=ev.points, seed=s.seed)
+    return {"psnr": float(np.mean(ps)) if ps else float("nan"),
+            "ssim": float(np.mean(ss)) if ss else float("nan"),
+            "heldout_views": [int(i) for i in pick], **sm.as_dict(), "mesh_resolution_m": res}
+
+
+def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, flight_wall: float,
+                   meshcat) -> dict:
+    s = m.scenario
+    for kf in m.stack.log.keyframes:
+        kf.save(out / "keyframes")
+    traj = m.stack.trace.trajectory()
+    np.savetxt(out / "trajectory.csv", traj, delimiter=",", header="t,x,y,z", comments="", fmt="%.5f")
+    steps = [{"status": r.status, **{k: round(v, 4) for k, v in r.timing.items()},
+              "N_query": r.n_query, "fit_r2": r.fit_r2, "expansions": r.expansions,
+              "path_length": r.path_length(), "views": len(r.views),
+              "goal": r.goal.position.tolist() if r.goal else None} for r in m.planner.results]
+    result = {"status": status, "scene": m.scene.name, "per_step_quality": m.per_step, "variant": s.variant, "seed": s.seed,
+              "views_captured": len(m.stack.log), "views_missed": len(m.stack.log.missed),
+              "view_budget": m.view_budget, "simulated_time_s": sim_time,
+              "path_length_m": float(np.sum(np.linalg.norm(np.diff(traj[:, 1:], axis=0), axis=1)))
+              if len(traj) > 1 else 0.0,
+              "min_clearance_m": m.monitor.min_clearance, "collision": m.monitor.collision,
+              "steps": steps, "T_GP_s": float(sum(r.timing["T_s"] + r.timing["T_SP"] for r in m.planner.results)),
+              "T_SP_mean_s": float(np.mean([r.timing["T_SP"] for r in m.planner.results])) if steps else None,
+              "nerf_iterations": m.trainer.nerf.iteration, "nerf_skipped_steps": m.trainer.nerf.skipped_steps,
+              "tsdf_integration_ms_mean": float(np.mean(m.mapper.integration_ms)) if m.mapper.integration_ms else None,
+              "error": error, "scenario": dataclasses.asdict(s),
+              "versions": _versions()}
+    (out / "metrics.json").write_text(json.dumps(result, indent=2, default=float))
+    wall = {"flight_loop_s": flight_wall, "nerf_training_s": m.trainer.train_seconds}
+    if m.trainer.nerf.keyframes and status not in ("error",):
+        t = time.perf_counter()
+        m.trainer.train_now(s.nerf.final_iterations)
+        wall["final_training_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        try:
+            result["evaluation"] = _evaluate(m, out)
+        except Exception as e:  # noqa: BLE001 - keep what was written
+            result["evaluation_error"] = "".join(traceback.format_exception(e))
+        wall["evaluation_s"] = time.perf_counter() - t
+    result["wall_time_s"] = wall
+    result["wall_time_total_s"] = float(sum(wall.values()))
+    if m.trainer.nerf.keyframes:
+        m.trainer.nerf.save(out / "nerf")
+        import shutil
+
+        shutil.rmtree(out / "nerf" / "keyframes", ignore_errors=True)  # already in keyframes/
+    try:
+        from gainfield.diagrams.plots import write_plots
+
+        write_plots(out, m, traj)
+    except Exception as e:  # noqa: BLE001
+        result["plot_error"] = str(e)
+    write_replay(meshcat, out / "replay.html")
+    (out / "metrics.json").write_text(json.dumps(result, indent=2, default=float))
+    return result
+
+
+def _versions() -> dict:
+    from importlib.metadata import version
+
+    return {"gainfield": __version__, "python": platform.python_version(),
+            "drake": version("drake"), "torch": torch.__version__,
+            "numpy": np.__version__, "machine": platform.machine(), "cpus": os.cpu_count()}

@@ -1,0 +1,56 @@
+"""Plots of a mission: trajectory from above coloured by gain, and quality per step."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def write_plots(out: Path, m, traj: np.ndarray) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scene = m.scene
+    fig, ax = plt.subplots(figsize=(7, 7))
+    gt = scene.sample_surface(20_000, seed=0, crop=True)
+    ax.scatter(gt[:, 0], gt[:, 1], s=0.3, c="0.75", label="scene (ground truth)")
+    sc = None
+    for r in m.planner.results:
+        if r.samples is not None and len(r.samples):
+            sc = ax.scatter(r.samples[:, 0], r.samples[:, 1], c=r.sample_gains, cmap="viridis",
+                            vmin=0, vmax=1, s=8, alpha=0.6)
+        if len(r.path) > 1:
+            ax.plot(r.path[:, 0], r.path[:, 1], color="tab:red", lw=0.8, alpha=0.6)
+    if len(traj) > 1:
+        ax.plot(traj[:, 1], traj[:, 2], color="tab:blue", lw=1.5, label="flown trajectory")
+    for kf in m.stack.log.keyframes:
+        p, z = kf.X_WC[:3, 3], kf.X_WC[:3, 2]
+        ax.arrow(p[0], p[1], 0.4 * z[0], 0.4 * z[1], color="k", width=0.01, head_width=0.08)
+    if sc is not None:
+        fig.colorbar(sc, ax=ax, label="normalised information gain of candidate views")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{scene.name} {m.scenario.variant}: trajectory, candidate views, captured views")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "trajectory_top.png", dpi=120)
+    plt.close(fig)
+
+    per_step = getattr(m, "per_step", [])
+    if per_step:
+        steps = [p["step"] for p in per_step]
+        fig, ax1 = plt.subplots(figsize=(7, 4))
+        ax1.plot(steps, [p["psnr"] for p in per_step], "o-", color="tab:blue")
+        ax1.set_xlabel("planning step")
+        ax1.set_ylabel("held-out PSNR (dB, quick)", color="tab:blue")
+        ax2 = ax1.twinx()
+        ax2.plot(steps, [p["completion_ratio"] for p in per_step], "s-", color="tab:orange")
+        ax2.set_ylabel("completion ratio (quick)", color="tab:orange")
+        ax1.set_title("reconstruction quality after each planning step")
+        fig.tight_layout()
+        fig.savefig(out / "quality_per_step.png", dpi=120)
+        plt.close(fig)

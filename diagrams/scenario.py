@@ -1,0 +1,111 @@
+"""The mission scenario: everything one closed-loop run needs, as data.
+
+Load with :func:`load_scenario` (Drake's ``yaml_load_typed``; an unknown or mistyped field
+is an error that names the file and the field).  Every field has a default, so a YAML
+file only lists what it changes; ``gainfield mission`` options override the file.
+"""
+
+import dataclasses
+import typing
+
+
+@dataclasses.dataclass
+class TrackerParams:
+    max_speed: float = 1.0            # m/s (scaled by l_s / 3 for large scenes)
+    max_acceleration: float = 1.0     # m/s^2 (likewise)
+    max_yaw_rate: float = 1.0         # rad/s
+    hold_time: float = 0.5            # s at each view once captured
+    view_timeout: float = 6.0         # s waiting for a capture before the view is missed
+
+
+@dataclasses.dataclass
+class CaptureParams:
+    position: float = 0.1             # m (scaled with the scene like the tracker)
+    yaw_deg: float = 3.0
+    speed: float = 0.1                # m/s (scaled likewise)
+
+
+@dataclasses.dataclass
+class NerfParams:
+    """Training schedule, deterministic in simulated time: ``iterations`` steps every
+    ``period`` simulated seconds while flying, plus ``final_iterations`` before the
+    evaluation."""
+
+    period: float = 1.0
+    iterations: int = 25
+    final_iterations: int = 1000
+    rays_per_step: int = 1024
+    resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
+    channels: int = 8
+    uncertainty_rays: int = 1000
+
+
+@dataclasses.dataclass
+class PlannerParams:
+    n_loc: int = 100
+    top_k: int = 3
+    filter_rays: int = 200
+    uncertainty_rays: int = 400
+    mlp_width: int = 64
+    mlp_layers: int = 8
+    mlp_epochs: int = 300
+    lambda_gain: float = 0.5
+    lambda_rank: float = 1.5
+    seed_views: int = 5
+    max_expansions: int = 20000
+
+
+@dataclasses.dataclass
+class EvaluationParams:
+    heldout_views: int = 8            # seeded subset of the scene's held-out views
+    mesh_resolution: float = 0.0      # metres; 0: the scene's l_res / 5
+    points: int = 300_000             # surface samples for Acc / Comp / C.R.
+    per_step: bool = True             # quick PSNR and C.R. after every planning step
+    per_step_views: int = 2
+    per_step_scale: float = 0.25
+    per_step_points: int = 20_000
+    images_saved: int = 4
+
+
+@dataclasses.dataclass
+class Scenario:
+    scene: str = "cabin"              # shipped name, scene YAML, mesh or SDF/URDF path
+    scene_overrides: str = ""         # optional YAML of scene fields
+    variant: str = "V6"               # V1..V6 (Table I)
+    seed: int = 0
+    view_budget: int = 0              # 0: the scene's (28, 40, 28)
+    sim_time_limit: float = 900.0     # simulated seconds
+    image_scale: float = 1.0          # camera resolution factor (0.25: 100 x 100)
+    depth_noise: str = ""             # "" : the scene's preset
+    torch_threads: int = 0            # 0: all cores
+    device: str = "auto"              # "auto", "cpu" or "cuda"
+    tracker: TrackerParams = dataclasses.field(default_factory=TrackerParams)
+    capture: CaptureParams = dataclasses.field(default_factory=CaptureParams)
+    nerf: NerfParams = dataclasses.field(default_factory=NerfParams)
+    planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
+    evaluation: EvaluationParams = dataclasses.field(default_factory=EvaluationParams)
+
+
+def load_scenario(filename=None, defaults: Scenario | None = None) -> Scenario:
+    from gainfield.config_io import load_typed
+
+    base = defaults if defaults is not None else Scenario()
+    if filename is None:
+        return base
+    return load_typed(Scenario, filename, defaults=base)
+
+
+def validate(s: Scenario, source: str = "scenario") -> None:
+    from gainfield.config_io import ConfigError
+    from gainfield.planner import VARIANTS
+
+    if s.variant not in VARIANTS:
+        raise ConfigError(f"{source}: field 'variant': '{s.variant}' is not one of {sorted(VARIANTS)}")
+    if s.view_budget < 0:
+        raise ConfigError(f"{source}: field 'view_budget' must be >= 0, got {s.view_budget}")
+    if not 0 < s.image_scale <= 1:
+        raise ConfigError(f"{source}: field 'image_scale' must be in (0, 1], got {s.image_scale}")
+    if s.sim_time_limit <= 0:
+        raise ConfigError(f"{source}: field 'sim_time_limit' must be positive")
+    if s.device not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"{source}: field 'device' must be auto, cpu or cuda, got '{s.device}'")

@@ -1,0 +1,485 @@
+"""Uncertainty-aware NeRF that learns online, fast enough for a 2-core CPU (torch, no Drake).
+
+Field F(x, d) -> (mu: RGB colour, sigma^2: colour variance, rho: density), as in NeurAR.
+The reference 8 x 256 MLP costs ~2 s per 1024-ray step on this CPU; here the field is a
+two-level tri-plane (planes xy, xz, yz at 128^2 and 512^2, 8 channels each, features summed
+over planes) read with bilinear ``grid_sample`` and decoded by a tiny MLP (one 64-wide
+hidden layer for density, one more with the view direction for colour and variance).
+
+Sampling uses depth, through one shared sampler (:func:`sample_depths`): per ray, stratified
+samples in [near, far] for free space plus samples in a band around a depth guess, the
+sensed depth in training and the coarse TSDF's ray-cast depth at query time.  Rays with no
+return (sky, far background) have no guess: all their samples are stratified, and the
+known background colour is composited behind them.
+
+Unknown space is fog: the density starts at ``init_density`` per metre and the variance at
+``init_variance`` everywhere, and training clears the fog where rays saw free space and
+lowers the variance where colours were fitted.  A view of space nobody saw therefore keeps
+a high neural uncertainty; without the fog its render weights would be ~0 and the
+paper's uncertainty sum_i W_ri sigma_ri^2 would call it certain.
+
+Losses per ray r (weights are parameters of :class:`NerfConfig`):
+
+- colour: Gaussian negative log-likelihood with the composited variance,
+  0.5 log(s_r) + 0.5 |C_r - C^_r|^2 / (3 s_r), s_r = sum_i W_ri sigma_ri^2 + T_r s_bg + eps,
+  averaged over the rays of the batch (a per-ray variance; the reference code uses one
+  variance for the whole batch, the batch mean of s_r, which cannot tell rays apart);
+  for the first ``mse_warmup`` iterations plain MSE, so the variance does not absorb
+  the large early errors;
+- depth: |D^_r - D_r| / far on rays with a return;
+- free space: sum of the render weights in front of the sensed surface (more than
+  ``surface_band`` before it) and, on rays with no return, the total opacity.
+
+Deterministic on the CPU for a given seed (one torch generator and one numpy generator).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from gainfield.camera import CameraModel
+from gainfield.keyframe import Keyframe
+
+
+@dataclasses.dataclass
+class NerfConfig:
+    resolutions: tuple = (128, 512)
+    channels: int = 8
+    hidden: int = 64
+    n_coarse: int = 8            # stratified samples in [near, far]
+    n_surface: int = 16          # samples in the band around the depth guess
+    surface_band: float = 0.2    # half-width of that band, metres
+    near: float = 0.1
+    far: float = 8.0
+    rays_per_step: int = 1024
+    lr_planes: float = 2e-2
+    lr_mlp: float = 2e-3
+    w_depth: float = 0.5
+    w_free: float = 0.1
+    mse_warmup: int = 300
+    init_density: float = 0.5    # per metre, "fog" where nothing was seen
+    init_variance: float = 0.3
+    min_variance: float = 1e-3
+    recent_keyframes: int = 3    # half of every batch comes from the newest ones
+    uncertainty_rays: int = 1000
+    weighted_uncertainty: bool = True  # False: the reference code's unweighted sum
+    background: tuple = (0.8, 0.9, 1.0)
+    seed: int = 0
+    device: str = "auto"
+
+    def torch_device(self) -> torch.device:
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(self.device)
+
+
+def _softplus_inv(y: float) -> float:
+    return math.log(math.expm1(y))
+
+
+class TriPlaneField(nn.Module):
+    """F(x, d) -> (rgb, variance, density) over the box [lo, hi] (world frame, metres)."""
+
+    def __init__(self, lo, hi, cfg: NerfConfig, generator: torch.Generator):
+        super().__init__()
+        self.register_buffer("lo", torch.tensor(np.asarray(lo, np.float32)))
+        self.register_buffer("hi", torch.tensor(np.asarray(hi, np.float32)))
+        self.planes = nn.ParameterList()
+        for res in cfg.resolutions:
+            for _ in range(3):
+                self.planes.append(nn.Parameter(
+                    0.1 * torch.randn(1, cfg.channels, res, res, generator=generator)))
+        feat = cfg.channels * len(cfg.resolutions)
+        self.trunk = nn.Linear(feat, cfg.hidden)
+        self.density_head = nn.Linear(cfg.hidden, 1)
+        self.color_hidden = nn.Linear(cfg.hidden + 3, cfg.hidden)
+        self.color_head = nn.Linear(cfg.hidden, 4)
+        for layer in (self.trunk, self.density_head, self.color_hidden, self.color_head):
+            bound = 1.0 / math.sqrt(layer.in_features)
+            with torch.no_grad():
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                layer.bias.zero_()
+        with torch.no_grad():
+            self.density_head.bias.fill_(_softplus_inv(cfg.init_density))
+            self.color_head.bias[3] = _softplus_inv(cfg.init_variance)
+        self.min_variance = cfg.min_variance
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return 2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0
+
+    def features(self, xn: torch.Tensor) -> torch.Tensor:
+        coords = (xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]])
+        out = []
+        for level in range(len(self.planes) // 3):
+            acc = 0.0
+            for k in range(3):
+                grid = coords[k].view(1, 1, -1, 2)
+                acc = acc + F.grid_sample(self.planes[3 * level + k], grid, mode="bilinear",
+                                          padding_mode="border", align_corners=False)[0, :, 0].T
+            out.append(acc)
+        return torch.cat(out, dim=1)
+
+    def forward(self, x: torch.Tensor, d: torch.Tensor):
+        """x (N, 3) points, d (N, 3) unit directions -> rgb (N, 3), var (N,), rho (N,)."""
+        xn = self.normalise(x)
+        h = F.relu(self.trunk(self.features(xn)))
+        rho = F.softplus(self.density_head(h)[:, 0])
+        inside = (xn.abs() <= 1.0).all(dim=1)
+        rho = torch.where(inside, rho, torch.zeros_like(rho))
+        c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)))
+        out = self.color_head(c)
+        rgb = torch.sigmoid(out[:, :3])
+        var = F.softplus(out[:, 3]) + self.min_variance
+        return rgb, var, rho
+
+    def density(self, x: torch.Tensor) -> torch.Tensor:
+        xn = self.normalise(x)
+        h = F.relu(self.trunk(self.features(xn)))
+        rho = F.softplus(self.density_head(h)[:, 0])
+        return torch.where((xn.abs() <= 1.0).all(dim=1), rho, torch.zeros_like(rho))
+
+
+def sample_depths(z_guess: torch.Tensor, cfg: NerfConfig, generator: torch.Generator | None,
+                  near: float | None = None, far: float | None = None) -> torch.Tensor:
+    """Sample z-depths (R, n_coarse + n_surface), sorted, for rays with guesses (R,).
+
+    A finite guess places ``n_surface`` samples stratified in +-surface_band around it;
+    a non-finite guess (no return, unknown) spreads them over [near, far] too.  With a
+    generator the strata are jittered (training), without it they are midpoints (query).
+    """
+    near = cfg.near if near is None else near
+    far = cfg.far if far is None else far
+    R = z_guess.shape[0]
+    dev = z_guess.device
+
+    def strata(n, a, b):
+        edges = torch.linspace(0.0, 1.0, n + 1, device=dev)[:-1]
+        if generator is None:
+            u = edges + 0.5 / n
+            u = u.expand(R, n)
+        else:
+            u = edges + torch.rand(R, n, generator=generator, device="cpu").to(dev) / n
+        return a[:, None] + (b - a)[:, None] * u
+
+    a = torch.full((R,), near, device=dev)
+    b = torch.full((R,), far, device=dev)
+    coarse = strata(cfg.n_coarse, a, b)
+    if cfg.n_surface == 0:
+        return coarse
+    known = torch.isfinite(z_guess)
+    zg = torch.where(known, z_guess, torch.full_like(z_guess, 0.5 * (near + far)))
+    sa = torch.where(known, (zg - cfg.surface_band).clamp(min=near), a)
+    sb = torch.where(known, (zg + cfg.surface_band).clamp(max=far), b)
+    surface = strata(cfg.n_surface, sa, sb)
+    z, _ = torch.sort(torch.cat([coarse, surface], dim=1), dim=1)
+    return z
+
+
+@dataclasses.dataclass
+class RenderOut:
+    rgb: torch.Tensor        # (R, 3), background composited
+    depth: torch.Tensor      # (R,) expected z-depth of the opaque part
+    variance: torch.Tensor   # (R,) composited colour variance sum_i W_i sigma_i^2 (+ bg)
+    opacity: torch.Tensor    # (R,) sum_i W_i
+    weights: torch.Tensor    # (R, S)
+    z: torch.Tensor          # (R, S)
+
+
+def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
+                z: torch.Tensor, background: torch.Tensor, weighted: bool = True) -> RenderOut:
+    """Composites the field along rays ``origins + z * dirs`` (dirs with unit z in the
+    camera, so z is the camera's z-depth; metric spacing is dz * |dir|)."""
+    R, S = z.shape
+    norms = dirs.norm(dim=1, keepdim=True)
+    pts = origins[:, None, :] + z[..., None] * dirs[:, None, :]
+    unit = (dirs / norms)[:, None, :].expand(R, S, 3)
+    rgb, var, rho = field(pts.reshape(-1, 3), unit.reshape(-1, 3))
+    rgb, var, rho = rgb.view(R, S, 3), var.view(R, S), rho.view(R, S)
+    deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+    alpha = 1.0 - torch.exp(-rho * deltas)
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
+                          dim=1)[:, :-1]
+    w = alpha * trans
+    opacity = w.sum(dim=1)
+    color = (w[..., None] * rgb).sum(dim=1) + (1.0 - opacity)[:, None] * background
+    depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
+    if weighted:
+        variance = (w * var).sum(dim=1)
+    else:
+        variance = var.sum(dim=1)
+    return RenderOut(color, depth, variance, opacity, w, z)
+
+
+def camera_rays(camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray):
+    """World origins and directions (unit camera z) of pixels (u, v) of a view."""
+    d_C = camera.pixel_rays(u, v)
+    d_W = d_C @ X_WC[:3, :3].T
+    o_W = np.broadcast_to(X_WC[:3, 3], d_W.shape)
+    return o_W.astype(np.float32), d_W.astype(np.float32)
+
+
+class Nerf:
+    """The online NeRF: a field, its optimiser and the keyframes it trains on."""
+
+    def __init__(self, lo, hi, cfg: NerfConfig = NerfConfig()):
+        self.cfg = cfg
+        self.device = cfg.torch_device()
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.field = TriPlaneField(lo, hi, cfg, self.generator).to(self.device)
+        plane_params = list(self.field.planes.parameters())
+        mlp_params = [p for n, p in self.field.named_parameters() if not n.startswith("planes")]
+        groups = [{"params": plane_params, "lr": cfg.lr_planes},
+                  {"params": mlp_params, "lr": cfg.lr_mlp}]
+        try:  # the fused kernel is 5x faster on the CPU for the 6.7 M plane parameters
+            self.optimizer = torch.optim.Adam(groups, eps=1e-12, fused=True)
+        except (RuntimeError, TypeError):
+            self.optimizer = torch.optim.Adam(groups, eps=1e-12)
+        self.background = torch.tensor(cfg.background, dtype=torch.float32, device=self.device)
+        self.keyframes: list[Keyframe] = []
+        self.iteration = 0
+        self.skipped_steps = 0
+        self.version = 0
+        self.last_loss = float("nan")
+        self.last_psnr = float("nan")
+
+    # -- data ------------------------------------------------------------------------------
+    def add_keyframe(self, keyframe: Keyframe) -> None:
+        self.keyframes.append(keyframe)
+
+    def _batch(self, n: int):
+        """n rays: half from the newest keyframes, half from all (uniform pixels)."""
+        K = len(self.keyframes)
+        recent = min(self.cfg.recent_keyframes, K)
+        n_recent = n // 2 if K > recent else n
+        ks = np.concatenate([self.rng.integers(K - recent, K, n_recent),
+                             self.rng.integers(0, K, n - n_recent)])
+        o, d, rgb, depth = [], [], [], []
+        for k in np.unique(ks):
+            kf = self.keyframes[k]
+            m = int((ks == k).sum())
+            u = self.rng.integers(0, kf.width, m)
+            v = self.rng.integers(0, kf.height, m)
+            oo, dd = camera_rays(kf.camera(), kf.X_WC, u.astype(float), v.astype(float))
+            o.append(oo)
+            d.append(dd)
+            rgb.append(kf.rgb[v, u].astype(np.float32) / 255.0)
+            depth.append(kf.depth[v, u])
+        t = lambda a: torch.from_numpy(np.concatenate(a)).to(self.device)  # noqa: E731
+        return t(o), t(d), t(rgb), t(depth)
+
+    # -- training ---------------------------------------------------------------------------
+    def train_step(self) -> float:
+        """One optimisation step on a batch; returns the loss (NaN/inf: step skipped)."""
+        if not self.keyframes:
+            raise RuntimeError("Nerf.train_step: no keyframes to train on")
+        cfg = self.cfg
+        o, d, rgb_gt, depth_gt = self._batch(cfg.rays_per_step)
+        valid = torch.isfinite(depth_gt) & (depth_gt > cfg.near) & (depth_gt < cfg.far)
+        guess = torch.where(valid, depth_gt, torch.full_like(depth_gt, float("inf")))
+        z = sample_depths(guess, cfg, self.generator)
+        out = render_rays(self.field, o, d, z, self.background, cfg.weighted_uncertainty)
+        err2 = ((out.rgb - rgb_gt) ** 2).sum(dim=1)
+        if self.iteration < cfg.mse_warmup:
+            color_loss = err2.mean() / 3.0
+        else:
+            s = out.variance + (1.0 - out.opacity).clamp(min=0.0) * cfg.min_variance + 1e-6
+            color_loss = (0.5 * torch.log(s) + 0.5 * err2 / (3.0 * s)).mean()
+        depth_loss = torch.zeros((), device=self.device)
+        if valid.any():
+            depth_loss = (out.depth[valid] - depth_gt[valid]).abs().mean() / cfg.far
+        in_front = out.z < (depth_gt[:, None] - cfg.surface_band)
+        in_front = in_front & valid[:, None]
+        free_loss = (out.weights * in_front).sum(dim=1).mean()
+        if (~valid).any():
+            free_loss = free_loss + out.opacity[~valid].mean()
+        loss = color_loss + cfg.w_depth * depth_loss + cfg.w_free * free_loss
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            self.skipped_steps += 1
+            self.optimizer.zero_grad(set_to_none=True)
+            return value
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.iteration += 1
+        self.version += 1
+        self.last_loss = value
+        mse = float(err2.detach().mean()) / 3.0
+        self.last_psnr = -10.0 * math.log10(max(mse, 1e-12))
+        return value
+
+    def train(self, iterations: int) -> list[float]:
+        return [self.train_step() for _ in range(iterations)]
+
+    # -- queries ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
+               chunk: int = 8192, refine: bool = True) -> dict:
+        """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
+
+        ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast);
+        without it, every sample is stratified over [near, far].  With ``refine`` a first
+        pass of ``refine_samples`` stratified samples finds the field's own depth, which
+        replaces the guess where the field is opaque there (hierarchical sampling: a coarse
+        map's error cannot hide the surface the NeRF learned).
+        """
+        v, u = np.mgrid[0:camera.height, 0:camera.width]
+        o, d = camera_rays(camera, X_WC, u.ravel().astype(float), v.ravel().astype(float))
+        g = (np.full(u.size, np.inf, np.float32) if depth_guess is None
+             else np.asarray(depth_guess, np.float32).ravel())
+        rgb, depth, var = [], [], []
+        for a in range(0, u.size, chunk):
+            oo = torch.from_numpy(np.ascontiguousarray(o[a:a + chunk])).to(self.device)
+            dd = torch.from_numpy(np.ascontiguousarray(d[a:a + chunk])).to(self.device)
+            gg = torch.from_numpy(g[a:a + chunk]).to(self.device)
+            if refine:
+                gg = self._own_depth(oo, dd, gg)
+            out = render_rays(self.field, oo, dd, sample_depths(gg, self.cfg, None),
+                              self.background, self.cfg.weighted_uncertainty)
+            rgb.append(out.rgb.cpu())
+            depth.append(torch.where(out.opacity > 0.5, out.depth,
+                                     torch.full_like(out.depth, float("inf"))).cpu())
+            var.append(out.variance.cpu())
+        H, W = camera.height, camera.width
+        rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8).reshape(H, W, 3)
+        return {"rgb": rgb, "depth": torch.cat(depth).numpy().reshape(H, W).astype(np.float32),
+                "variance": torch.cat(var).numpy().reshape(H, W)}
+
+    def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
+                   samples: int = 48) -> torch.Tensor:
+        """The depth where the field's accumulated opacity passes one half, from a
+        density-only stratified pass (no colour branch: about half the cost of a full
+        sample), where the field is opaque (> 0.5); elsewhere the given guess."""
+        cfg = dataclasses.replace(self.cfg, n_coarse=samples, n_surface=0)
+        z = sample_depths(torch.full_like(guess, float("inf")), cfg, None)
+        norms = d.norm(dim=1, keepdim=True)
+        pts = o[:, None, :] + z[..., None] * d[:, None, :]
+        rho = self.field.density(pts.reshape(-1, 3)).view(z.shape)
+        deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+        opacity = 1.0 - torch.exp(-torch.cumsum(rho * deltas, dim=1))
+        idx = torch.searchsorted(opacity.contiguous(), torch.full_like(opacity[:, :1], 0.5))
+        idx = idx.clamp(max=z.shape[1] - 1)
+        own = torch.gather(z, 1, idx)[:, 0]
+        return torch.where(opacity[:, -1] > 0.5, own, guess)
+
+    @torch.no_grad()
+    def view_uncertainty(self, camera: CameraModel, poses, depth_guesses=None,
+                         num_rays: int | None = None, chunk_rays: int = 32768) -> np.ndarray:
+        """Neural uncertainty sigma_v^2 = (1/R) sum_r sum_i W_ri sigma_ri^2 of each view.
+
+        ``poses`` (V, 4, 4); ``depth_guesses`` (V, R) z-depths for the rays (e.g. the TSDF's
+        ray cast; NaN/inf for none).  The R pixels are a seeded sample shared by all views,
+        so views are compared on the same pixels; the result is the same whether views are
+        asked one at a time or together.
+        """
+        R = num_rays or self.cfg.uncertainty_rays
+        poses = np.asarray(poses, float).reshape(-1, 4, 4)
+        u, v = self.uncertainty_pixels(camera, R)
+        o, d = [], []
+        for X in poses:
+            oo, dd = camera_rays(camera, X, u, v)
+            o.append(oo)
+            d.append(dd)
+        o = np.concatenate(o)
+        d = np.concatenate(d)
+        g = (np.full(len(o), np.inf, np.float32) if depth_guesses is None
+             else np.asarray(depth_guesses, np.float32).reshape(-1))
+        out = []
+        for a in range(0, len(o), chunk_rays):
+            res = render_rays(self.field, torch.from_numpy(o[a:a + chunk_rays]).to(self.device),
+                              torch.from_numpy(d[a:a + chunk_rays]).to(self.device),
+                              sample_depths(torch.from_numpy(g[a:a + chunk_rays]).to(self.device),
+                                            self.cfg, None),
+                              self.background, self.cfg.weighted_uncertainty)
+            out.append(res.variance.cpu())
+        return torch.cat(out).numpy().reshape(len(poses), R).mean(axis=1)
+
+    def uncertainty_pixels(self, camera: CameraModel, num_rays: int):
+        rng = np.random.default_rng(12345)
+        return (rng.uniform(-0.5, camera.width - 0.5, num_rays),
+                rng.uniform(-0.5, camera.height - 0.5, num_rays))
+
+    @torch.no_grad()
+    def mesh(self, lo, hi, resolution: float, level: float | None = None, chunk: int = 262144):
+        """Marching-cubes surface (trimesh) of the density inside [lo, hi] on a grid of
+        ``resolution`` metres; ``level`` is the density iso-value (default: the density at
+        which a 1 cm step is 50% opaque... scaled to the grid: ln 2 / resolution)."""
+        import trimesh
+        from skimage import measure
+
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        n = np.maximum(2, np.ceil((hi - lo) / resolution).astype(int) + 1)
+        axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
+        rho = []
+        for a in range(0, len(grid), chunk):
+            rho.append(self.field.density(torch.from_numpy(grid[a:a + chunk]).to(self.device)).cpu())
+        vol = torch.cat(rho).numpy().reshape(*n)
+        level = math.log(2.0) / resolution if level is None else level
+        if vol.max() < level or vol.min() > level:
+            return trimesh.Trimesh()
+        spacing = tuple((hi - lo) / (n - 1))
+        verts, faces, _, _ = measure.marching_cubes(vol, level=level, spacing=spacing)
+        return trimesh.Trimesh(verts + lo, faces, process=False)
+
+    # -- persistence ----------------------------------------------------------------------------
+    def save(self, folder: Path) -> None:
+        """Model, optimiser, counters, random states and keyframes, to resume a mission."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        torch.save({"field": self.field.state_dict(), "optimizer": self.optimizer.state_dict(),
+                    "iteration": self.iteration, "skipped_steps": self.skipped_steps,
+                    "version": self.version, "config": dataclasses.asdict(self.cfg),
+                    "torch_rng": self.generator.get_state(),
+                    "numpy_rng": self.rng.bit_generator.state}, folder / "nerf.pt")
+        for kf in self.keyframes:
+            kf.save(folder / "keyframes")
+
+    @staticmethod
+    def load(folder: Path, lo, hi) -> "Nerf":
+        from gainfield.keyframe import load_keyframes
+
+        folder = Path(folder)
+        state = torch.load(folder / "nerf.pt", weights_only=False)
+        cfg_dict = state["config"]
+        cfg_dict["resolutions"] = tuple(cfg_dict["resolutions"])
+        cfg_dict["background"] = tuple(cfg_dict["background"])
+        nerf = Nerf(lo, hi, NerfConfig(**cfg_dict))
+        nerf.field.load_state_dict(state["field"])
+        nerf.optimizer.load_state_dict(state["optimizer"])
+        nerf.iteration = state["iteration"]
+        nerf.skipped_steps = state["skipped_steps"]
+        nerf.version = state["version"]
+        nerf.generator.set_state(state["torch_rng"])
+        nerf.rng.bit_generator.state = state["numpy_rng"]
+        if (folder / "keyframes").is_dir():
+            nerf.keyframes = load_keyframes(folder / "keyframes")
+        return nerf
+
+
+def field_box(scene) -> tuple[np.ndarray, np.ndarray]:
+    """The box the field covers: flight volume and evaluation box, 1 m (or 5% of the size)
+    larger on every side."""
+    flo, fhi = scene.flight_bounds()
+    elo, ehi = scene.evaluation_bounds()
+    lo, hi = np.minimum(flo, elo), np.maximum(fhi, ehi)
+    pad = max(1.0, 0.05 * float(np.max(hi - lo)))
+    return lo - pad, hi + pad
+
+
+def config_for_scene(scene, **overrides) -> NerfConfig:
+    """Scene-scaled defaults: far plane from the depth range, surface band from the voxel."""
+    p = scene.config.planning
+    s = max(p.l_res / 0.1, 1e-3)
+    base = dict(near=min(0.1 * s, p.d_n), far=max(p.d_f, scene.config.camera.depth_max * 0.8),
+                surface_band=0.2 * s, background=tuple(scene.config.background_rgb))
+    base.update(overrides)
+    return NerfConfig(**base)

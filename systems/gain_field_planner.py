@@ -1,0 +1,157 @@
+"""GainFieldPlanner: plans view paths in closed loop (Algorithm 1 of the paper).
+
+Inputs: ``state`` (12), ``occupancy_map`` (Handle to the TsdfVolume), ``nerf_field``
+(Handle to the Nerf), ``plan_progress`` (3, from the tracker: plan id, views done, done).
+Outputs: ``plan`` (a :class:`~gainfield.plan.Plan`) and ``planner_diagnostics`` (a Handle
+to the list of :class:`~gainfield.planner.StepResult`, one per planning step).
+
+At mission start it plans ``seed_views`` seed views near the start looking at the scene
+centre (the reference code uses 5); then, each time the tracker reports the previous plan
+done, one planning step from the vehicle's position: the path is shortened where a
+straight segment is free, its views become capture waypoints, and the plan is cut to the
+view budget left.  With the budget spent the plan is empty with status "done".  All
+randomness comes from the planner's seeded generator.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from gainfield.camera import look_at
+from gainfield.control import Waypoint
+from gainfield.plan import Handle, Plan
+from gainfield.planner import GainFieldPlanner as PlannerCore
+from gainfield.planner import StepResult
+
+
+@dataclasses.dataclass
+class _PlannerState:
+    plan: Plan = dataclasses.field(default_factory=Plan)
+    views_planned: int = 0
+    steps: int = 0
+
+
+def seed_views(p0: np.ndarray, center: np.ndarray, count: int, spread: float,
+               lo: np.ndarray, hi: np.ndarray, free) -> list[tuple]:
+    """``count`` views near p0 on an arc around the centre, looking at it; each kept only
+    where ``free(points)`` says the vehicle may go."""
+    r = float(np.linalg.norm(p0[:2] - center[:2]))
+    a0 = math.atan2(p0[1] - center[1], p0[0] - center[0])
+    out = []
+    for k in range(count):
+        da = (k - (count - 1) / 2.0) * spread / max(r, 1e-6)
+        dz = (0.15 * spread) * ((k % 3) - 1)
+        p = np.array([center[0] + r * math.cos(a0 + da), center[1] + r * math.sin(a0 + da),
+                      p0[2] + dz])
+        p = np.clip(p, lo, hi)
+        if k == 0 or free(p[None])[0]:
+            out.append((p, *look_at(p, center)))
+    return out
+
+
+class GainFieldPlannerSystem(LeafSystem):
+    def __init__(self, core: PlannerCore, view_budget: int, start_position, seed_count: int = 5,
+                 seed_spread: float = 0.5, period: float = 0.25, indoor: bool = False):
+        super().__init__()
+        self.core = core
+        self.view_budget = int(view_budget)
+        self.start = np.asarray(start_position, float)
+        self.seed_count = seed_count
+        self.seed_spread = seed_spread
+        self.indoor = indoor
+        self.results: list[StepResult] = []
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(_PlannerState()))
+        self.state_input = self.DeclareVectorInputPort("state", 12)
+        self.map_input = self.DeclareAbstractInputPort("occupancy_map", AbstractValue.Make(Handle()))
+        self.nerf_input = self.DeclareAbstractInputPort("nerf_field", AbstractValue.Make(Handle()))
+        self.progress_input = self.DeclareVectorInputPort("plan_progress", 3)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self.Replan)
+        st = {self.abstract_state_ticket(self._state_index)}
+        self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(Plan()), self.CalcPlan,
+                                       prerequisites_of_calc=st)
+        self.DeclareAbstractOutputPort("planner_diagnostics", lambda: AbstractValue.Make(Handle()),
+                                       self.CalcDiagnostics, prerequisites_of_calc=st)
+
+    def reset(self) -> None:
+        self.results.clear()
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _shortcut(self, vol, path: np.ndarray) -> np.ndarray:
+        """Greedy line-of-sight shortening: from each kept point, jump to the farthest
+        later point reachable by one free segment."""
+        if len(path) <= 2:
+            return path
+        out = [path[0]]
+        i = 0
+        while i < len(path) - 1:
+            j = len(path) - 1
+            while j > i + 1 and not vol.segments_free(path[i][None], path[j][None],
+                                                      self.core.cfg.inflation)[0]:
+                j -= 1
+            out.append(path[j])
+            i = j
+        return np.array(out)
+
+    def _plan_from(self, vol, result: StepResult, plan_id: int, budget_left: int) -> Plan:
+        views = result.views[:budget_left]
+        waypoints: list[Waypoint] = []
+        path = result.path
+        # Cut the path at each view (nearest path point), shortcut each piece.
+        cursor = 0
+        for v in views:
+            d = np.linalg.norm(path[cursor:] - v.position, axis=1)
+            k = cursor + int(np.argmin(d))
+            piece = np.vstack([path[cursor:k + 1], v.position[None]])
+            piece = self._shortcut(vol, piece)
+            for p in piece[1:-1]:
+                waypoints.append(Waypoint(p, v.yaw, v.pitch, view=False))
+            waypoints.append(Waypoint(np.asarray(v.position, float), v.yaw, v.pitch, view=True))
+            cursor = k
+        return Plan(plan_id, waypoints, result.status, {"step": len(self.results)})
+
+    # -- events --------------------------------------------------------------------------------
+    def Replan(self, context, state):
+        ps = copy.copy(context.get_abstract_state(self._state_index).get_value())
+        progress = self.progress_input.Eval(context)
+        current_done = (ps.plan.plan_id == 0) or (int(progress[0]) == ps.plan.plan_id
+                                                 and progress[2] > 0.5)
+        if not current_done or ps.plan.status.startswith("done"):
+            return
+        budget_left = self.view_budget - ps.views_planned
+        new_id = ps.plan.plan_id + 1
+        x = self.state_input.Eval(context)
+        vol = self.map_input.Eval(context).obj
+        nerf = self.nerf_input.Eval(context).obj
+        if budget_left <= 0:
+            ps.plan = Plan(new_id, [], "done")
+        elif ps.plan.plan_id == 0:
+            lo, hi = self.core.lo, self.core.hi
+            free = (lambda pts: vol.free_at(pts, self.core.cfg.inflation, unobserved_blocked=False)) \
+                if vol is not None else (lambda pts: np.ones(len(pts), bool))
+            seeds = seed_views(x[:3], self.core.center, min(self.seed_count, budget_left),
+                               self.seed_spread, lo, hi, free)
+            ps.plan = Plan(new_id, [Waypoint(p, y, pt, view=True) for p, y, pt in seeds], "seed views")
+        elif vol is None or nerf is None or not getattr(nerf, "keyframes", None):
+            return  # nothing to plan with yet
+        else:
+            result = self.core.plan_step(vol, nerf, x[:3])
+            self.results.append(result)
+            if not result.views:
+                ps.plan = Plan(new_id, [], f"done: {result.status}")
+            else:
+                ps.plan = self._plan_from(vol, result, new_id, budget_left)
+            ps.steps += 1
+        ps.views_planned += ps.plan.num_views
+        state.get_mutable_abstract_state(self._state_index).set_value(ps)
+
+    def CalcPlan(self, context, output):
+        output.set_value(context.get_abstract_state(self._state_index).get_value().plan)
+
+    def CalcDiagnostics(self, context, output):
+        output.set_value(Handle(self.results, len(self.results)))

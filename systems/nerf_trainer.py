@@ -1,0 +1,71 @@
+"""NerfTrainer: trains the uncertainty NeRF online on the captured keyframes.
+
+Input ``keyframes`` (Handle to the KeyframeLog).  Outputs ``nerf_field`` (a
+:class:`~gainfield.plan.Handle` to the :class:`~gainfield.nerf.Nerf`, version = training
+iterations) and ``training_stats`` (5: keyframes ingested, iterations, last loss, PSNR of
+the last training batch in dB, skipped non-finite steps).
+
+Schedule (deterministic, never wall time): every ``period`` simulated seconds, ingest the
+keyframes captured since the last update and run ``iterations`` training steps (none
+before the first keyframe).  A NaN or inf loss skips its step (the model is untouched)
+and is counted.  The model is a member (Drake would deep-copy abstract state).
+"""
+
+from __future__ import annotations
+
+import time
+
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from gainfield.nerf import Nerf
+from gainfield.plan import Handle
+
+
+class NerfTrainer(LeafSystem):
+    def __init__(self, make_nerf, period: float = 1.0, iterations: int = 20):
+        super().__init__()
+        self._make_nerf = make_nerf
+        self.nerf: Nerf = make_nerf()
+        self._iterations = int(iterations)
+        self.train_seconds = 0.0
+        self.keyframes_input = self.DeclareAbstractInputPort("keyframes",
+                                                             AbstractValue.Make(Handle()))
+        nan = float("nan")
+        self._stats_index = self.DeclareDiscreteState(BasicVector([0.0, 0.0, nan, nan, 0.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self.Train)
+        stats = {self.discrete_state_ticket(self._stats_index)}
+        self.DeclareAbstractOutputPort("nerf_field", lambda: AbstractValue.Make(Handle()),
+                                       self.CalcField, prerequisites_of_calc=stats)
+        self.DeclareVectorOutputPort("training_stats", 5, self.CalcStats,
+                                     prerequisites_of_calc=stats)
+
+    def reset(self) -> None:
+        self.nerf = self._make_nerf()
+        self.train_seconds = 0.0
+
+    def train_now(self, iterations: int) -> None:
+        """Extra training outside the schedule (e.g. before the final evaluation)."""
+        t = time.perf_counter()
+        for _ in range(iterations):
+            self.nerf.train_step()
+        self.train_seconds += time.perf_counter() - t
+
+    def Train(self, context, discrete_state):
+        ingested = int(context.get_discrete_state(self._stats_index).get_value()[0])
+        log = self.keyframes_input.Eval(context).obj
+        if log is not None:
+            for kf in log.since(ingested):
+                self.nerf.add_keyframe(kf)
+            ingested = len(log)
+        if self.nerf.keyframes:
+            self.train_now(self._iterations)
+        n = self.nerf
+        discrete_state.get_mutable_vector(self._stats_index).SetFromVector(
+            [float(ingested), float(n.iteration), n.last_loss, n.last_psnr, float(n.skipped_steps)])
+
+    def CalcField(self, context, output):
+        output.set_value(Handle(self.nerf, self.nerf.iteration))
+
+    def CalcStats(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._stats_index).get_value())

@@ -1,0 +1,183 @@
+"""The uncertainty NeRF on a tiny textured box rendered by the project's camera."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from gainfield.camera import CameraModel, look_at, view_pose
+from gainfield.keyframe import Keyframe
+from gainfield.metrics import psnr
+from gainfield.nerf import Nerf, NerfConfig, render_rays, sample_depths
+from gainfield.plan import Handle, KeyframeLog
+from gainfield.rendering import GroundTruthRenderer
+from gainfield.scene import load_scene
+from gainfield.models import procedural as P
+from gainfield.systems.nerf_trainer import NerfTrainer
+
+CAM = CameraModel(40, 40, math.radians(60))
+BOX_LO, BOX_HI = np.array([-1.5, -1.5, -1.5]), np.array([1.5, 1.5, 1.5])
+
+
+@pytest.fixture(scope="module")
+def box_scene(tmp_path_factory):
+    """A 1 m cube with a bold checker texture, floating in front of a yellow background
+    (not the grey of an untrained field)."""
+    root = tmp_path_factory.mktemp("nerfbox")
+    b = P.MeshBuilder()
+    rng = np.random.default_rng(0)
+    m = b.add_material(P.Material("check", P.texture_tiles(rng, colors=((0.9, 0.2, 0.1), (0.1, 0.3, 0.9)),
+                                                           n=4, grout=0.0, size=64), tile=1.0))
+    b.add_box(m, [-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])
+    b.write_obj(root / "box.obj")
+    (root / "box.yaml").write_text(
+        "start: {position: [2.5, 0.0, 0.0], yaw_deg: 180.0}\nvehicle_clearance: 0.1\n"
+        "flight_volume: {min: [-3, -3, -3], max: [3, 3, 3]}\nbackground_rgb: [0.95, 0.9, 0.3]\n"
+        "camera: {depth_max: 8.0}\n")
+    return load_scene(root / "box.obj", overrides=root / "box.yaml")
+
+
+def _views(center_azimuth, spread, n, radius=2.5):
+    out = []
+    for k in range(n):
+        a = center_azimuth + spread * (k / max(1, n - 1) - 0.5)
+        elev = 0.35 * (1 if k % 2 else -1)
+        p = radius * np.array([math.cos(a) * math.cos(elev), math.sin(a) * math.cos(elev), math.sin(elev)])
+        out.append(view_pose(p, *look_at(p, [0, 0, 0])))
+    return out
+
+
+def _cfg(**kw):
+    base = dict(resolutions=(16, 64), channels=8, hidden=32, n_coarse=8, n_surface=16,
+                surface_band=0.15, near=0.2, far=5.0, rays_per_step=256, mse_warmup=100,
+                background=(0.95, 0.9, 0.3), device="cpu")
+    base.update(kw)
+    return NerfConfig(**base)
+
+
+def _nerf_with(box_scene, poses, **kw):
+    r = GroundTruthRenderer(box_scene, CAM)
+    nerf = Nerf(BOX_LO, BOX_HI, _cfg(**kw))
+    for k, X in enumerate(poses):
+        rgb, depth = r.render(X)
+        nerf.add_keyframe(Keyframe(rgb, depth, X, CAM.K, float(k), k))
+    return nerf, r
+
+
+def test_training_reaches_a_psnr_an_untrained_model_cannot(box_scene):
+    torch.set_num_threads(1)
+    nerf, r = _nerf_with(box_scene, _views(0.0, 2 * math.pi * 11 / 12, 12))
+    held_out = _views(math.pi / 12, 2 * math.pi * 5 / 6, 4, radius=2.7)
+
+    def score():
+        vals = []
+        for X in held_out:
+            rgb, depth = r.render(X)
+            vals.append(psnr(nerf.render(CAM, X, depth_guess=depth)["rgb"], rgb))
+        return float(np.mean(vals))
+
+    before = score()
+    nerf.train(400)
+    after = score()
+    # Untrained, the field is uniform fog of one colour: ~10 dB on this image.  20 dB
+    # needs the box's position, silhouette and the checker's two colours right.
+    assert before < 14.0
+    assert after > 20.0, (before, after)
+    assert nerf.skipped_steps == 0
+
+
+def test_unseen_side_is_more_uncertain_than_seen_side(box_scene):
+    torch.set_num_threads(1)
+    nerf, r = _nerf_with(box_scene, _views(0.0, math.radians(80), 8))  # only the +x side
+    nerf.train(400)
+    seen = view_pose([2.5, 0, 0.3], math.pi, -0.1)
+    unseen = view_pose([-2.5, 0, 0.3], 0.0, -0.1)
+    g_seen = r.render(seen)[1]
+    g_unseen = r.render(unseen)[1]
+    u, v = nerf.uncertainty_pixels(CAM, 1000)
+    pick = lambda g: g[np.clip(np.rint(v).astype(int), 0, 39), np.clip(np.rint(u).astype(int), 0, 39)]
+    u_seen, u_unseen = nerf.view_uncertainty(CAM, [seen, unseen],
+                                             depth_guesses=[pick(g_seen), pick(g_unseen)])
+    assert u_unseen > 2.0 * u_seen, (u_seen, u_unseen)
+
+
+def test_two_runs_with_one_seed_give_identical_losses(box_scene):
+    torch.set_num_threads(1)
+    runs = []
+    for _ in range(2):
+        nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=7)
+        runs.append(nerf.train(30))
+    assert runs[0] == runs[1]
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=8)
+    assert nerf.train(30) != runs[0]
+
+
+def test_save_load_round_trip_gives_identical_renders(box_scene, tmp_path):
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=3)
+    nerf.train(20)
+    nerf.save(tmp_path / "m")
+    back = Nerf.load(tmp_path / "m", BOX_LO, BOX_HI)
+    X = _views(0.3, 0.0, 1)[0]
+    a, b = nerf.render(CAM, X), back.render(CAM, X)
+    assert np.array_equal(a["rgb"], b["rgb"]) and np.array_equal(a["variance"], b["variance"])
+    assert back.iteration == nerf.iteration and len(back.keyframes) == 4
+    # Training resumes identically (optimiser and random state restored).
+    assert nerf.train(3) == back.train(3)
+
+
+def test_batched_uncertainty_equals_one_view_at_a_time(box_scene):
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(10)
+    poses = _views(0.0, 2 * math.pi, 5)
+    together = nerf.view_uncertainty(CAM, poses)
+    alone = np.array([nerf.view_uncertainty(CAM, [X])[0] for X in poses])
+    assert np.allclose(together, alone, rtol=1e-5)
+    unweighted = Nerf(BOX_LO, BOX_HI, _cfg(weighted_uncertainty=False))
+    unweighted.field.load_state_dict(nerf.field.state_dict())
+    assert np.all(unweighted.view_uncertainty(CAM, poses) > together)
+
+
+def test_non_finite_loss_is_skipped_and_model_untouched(box_scene):
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(2)
+    with torch.no_grad():
+        nerf.field.density_head.bias.fill_(float("nan"))  # poison the model: loss is NaN
+    state = {k: v.clone() for k, v in nerf.field.state_dict().items()}
+    iteration = nerf.iteration
+    loss = nerf.train_step()
+    assert not math.isfinite(loss) and nerf.skipped_steps == 1
+    assert nerf.iteration == iteration, "a skipped step is not an iteration"
+    after = nerf.field.state_dict()
+    for k in state:  # no parameter was touched by the skipped step
+        assert torch.allclose(after[k], state[k], equal_nan=True), k
+
+
+def test_sampler_puts_samples_around_the_guess():
+    cfg = _cfg()
+    z = sample_depths(torch.tensor([2.0, float("inf")]), cfg, None)
+    assert z.shape == (2, 24)
+    assert torch.all(z[:, 1:] >= z[:, :-1])
+    near_guess = ((z[0] > 1.85) & (z[0] < 2.15)).sum()
+    assert near_guess >= 16
+    assert z[1].min() >= cfg.near and z[1].max() <= cfg.far
+
+
+def test_trainer_system_ingests_keyframes_and_trains(box_scene):
+    r = GroundTruthRenderer(box_scene, CAM)
+    trainer = NerfTrainer(lambda: Nerf(BOX_LO, BOX_HI, _cfg()), period=0.5, iterations=5)
+    ctx = trainer.CreateDefaultContext()
+    log = KeyframeLog()
+    trainer.keyframes_input.FixValue(ctx, Handle(log, 0))
+    ctx.SetDiscreteState(trainer.EvalUniquePeriodicDiscreteUpdate(ctx))
+    assert trainer.GetOutputPort("training_stats").Eval(ctx)[1] == 0  # nothing to train on
+    X = _views(0.0, 0.0, 1)[0]
+    rgb, depth = r.render(X)
+    log.append(Keyframe(rgb, depth, X, CAM.K, 0.0, 0))
+    trainer.keyframes_input.FixValue(ctx, Handle(log, 1))
+    ctx.SetDiscreteState(trainer.EvalUniquePeriodicDiscreteUpdate(ctx))
+    stats = trainer.GetOutputPort("training_stats").Eval(ctx)
+    assert stats[0] == 1 and stats[1] == 5 and np.isfinite(stats[2])
+    handle = trainer.GetOutputPort("nerf_field").Eval(ctx)
+    assert handle.version == 5 and handle.obj is trainer.nerf
