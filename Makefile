@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: mission demo test bench clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "gainfield needs Python 3.11, found " + sys.version' 
@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/python -m pip install -q -e ".[test]"
 	touch $(STAMP)
 
+mission: $(STAMP)
+	$(VENV)/bin/gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6-seed0
+
 demo: $(STAMP)
 	$(VENV)/bin/gainfield demo --scene cabin --out runs/demo
 
@@ -22,6 +25,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/render_benchmark.py
+	$(VENV)/bin/python benchmarks/tsdf_benchmark.py
+	$(VENV)/bin/python benchmarks/nerf_benchmark.py
+	$(VENV)/bin/python benchmarks/planner_benchmark.py
+	$(VENV)/bin/python benchmarks/mission_benchmark.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

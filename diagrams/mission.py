@@ -161,6 +161,7 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     status = "running"
     error = None
     bar = _progress(progress, m.view_budget)
+    drawn = 0
     try:
         simulator.Initialize()
         plan_port = m.planner.GetOutputPort("plan")
@@ -174,6 +175,9 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
             if m.monitor.collided:
                 status = "collision"
                 break
+            while len(m.planner.results) > drawn:
+                _draw_step(meshcat, m, drawn, context.get_time())
+                drawn += 1
             if s.evaluation.per_step and len(m.planner.results) > len(m.per_step):
                 m.per_step.append(_quick_evaluation(m, len(m.planner.results)))
             plan = plan_port.Eval(m.planner.GetMyContextFromRoot(context))
@@ -193,7 +197,8 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     sim_time = context.get_time()
     flight_wall = time.perf_counter() - wall0
     m.stack.trace.finish(sim_time)
-    _draw_plans(meshcat, m)
+    for k in range(drawn, len(m.planner.results)):
+        _draw_step(meshcat, m, k, sim_time)
     results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat)
     if progress:
         print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
@@ -215,25 +220,42 @@ def _progress(enabled: bool, budget: int):
     return update
 
 
-def _draw_plans(meshcat, m: Mission) -> None:
-    """Planned paths and candidate views (coloured by gain) of every step, in Meshcat."""
+def _cloud(points: np.ndarray, rgb: np.ndarray):
+    from pydrake.perception import BaseField, Fields, PointCloud
+
+    cloud = PointCloud(len(points), Fields(BaseField.kXYZs | BaseField.kRGBs))
+    cloud.mutable_xyzs()[:] = points.T
+    cloud.mutable_rgbs()[:] = rgb.T
+    return cloud
+
+
+def _draw_step(meshcat, m: Mission, k: int, t: float) -> None:
+    """Step k's planned path, candidate views coloured by gain and the occupancy map as it
+    was, shown in the replay from time t on (the previous map is hidden then)."""
+    import matplotlib
     from pydrake.geometry import Rgba
 
-    import matplotlib
-
-    cmap = matplotlib.colormaps["viridis"]
-    for k, r in enumerate(m.planner.results):
-        if len(r.path) > 1:
-            meshcat.SetLine(f"/plans/step_{k:03d}/path", r.path.T, 4.0, Rgba(1.0, 0.2, 0.2, 1.0))
-        if r.samples is not None and len(r.samples):
-            colors = np.array([cmap(float(g))[:3] for g in r.sample_gains]).T
-            from pydrake.perception import BaseField, Fields, PointCloud
-
-            cloud = PointCloud(len(r.samples), Fields(BaseField.kXYZs | BaseField.kRGBs))
-            cloud.mutable_xyzs()[:] = r.samples.T
-            cloud.mutable_rgbs()[:] = (255 * colors).astype(np.uint8)
-            meshcat.SetObject(f"/plans/step_{k:03d}/candidates", cloud,
-                              point_size=0.05 * scene_scale(m.scene))
+    r = m.planner.results[k]
+    base = f"/plans/step_{k:03d}"
+    if len(r.path) > 1:
+        meshcat.SetLine(f"{base}/path", r.path.T, 4.0, Rgba(1.0, 0.2, 0.2, 1.0))
+    if r.samples is not None and len(r.samples):
+        cmap = matplotlib.colormaps["viridis"]
+        rgb = (255 * np.array([cmap(float(g))[:3] for g in r.sample_gains])).astype(np.uint8)
+        meshcat.SetObject(f"{base}/candidates", _cloud(r.samples, rgb),
+                          point_size=0.06 * scene_scale(m.scene))
+    vol = m.mapper.volume
+    occ = np.argwhere(vol.states() == 2)
+    if len(occ):
+        pts = vol.centers(occ)
+        z = (pts[:, 2] - pts[:, 2].min()) / max(1e-6, np.ptp(pts[:, 2]))
+        rgb = (255 * np.stack([0.3 + 0.6 * z, 0.3 + 0.2 * z, 0.9 - 0.5 * z], axis=1)).astype(np.uint8)
+        meshcat.SetObject(f"/map/step_{k:03d}", _cloud(pts, rgb), point_size=vol.voxel_size)
+    for path in (base, f"/map/step_{k:03d}"):
+        meshcat.SetProperty(path, "visible", False, 0.0)
+        meshcat.SetProperty(path, "visible", True, t)
+    if k > 0:
+        meshcat.SetProperty(f"/map/step_{k - 1:03d}", "visible", False, t)
 
 
 def _quick_evaluation(m: Mission, step: int) -> dict:

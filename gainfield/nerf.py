@@ -63,6 +63,7 @@ class NerfConfig:
     lr_mlp: float = 2e-3
     w_depth: float = 0.5
     w_free: float = 0.1
+    w_tv: float = 0.0            # total variation of the planes (smooths unseen space)
     mse_warmup: int = 300
     init_density: float = 0.5    # per metre, "fog" where nothing was seen
     init_variance: float = 0.3
@@ -301,6 +302,10 @@ class Nerf:
         if (~valid).any():
             free_loss = free_loss + out.opacity[~valid].mean()
         loss = color_loss + cfg.w_depth * depth_loss + cfg.w_free * free_loss
+        if cfg.w_tv > 0:
+            tv = sum(((pl[:, :, 1:, :] - pl[:, :, :-1, :]) ** 2).mean()
+                     + ((pl[:, :, :, 1:] - pl[:, :, :, :-1]) ** 2).mean() for pl in self.field.planes)
+            loss = loss + cfg.w_tv * tv
         value = float(loss.detach())
         if not math.isfinite(value):
             self.skipped_steps += 1

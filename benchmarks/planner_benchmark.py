@@ -1,0 +1,82 @@
+"""Planning-step time breakdown on the cabin for V3, V5 and V6, and the gain-query speed-up
+of g_phi over direct NeRF queries, measured side by side in one run.
+
+    python benchmarks/planner_benchmark.py [--keyframes 8] [--train 300]
+
+Setting: ``--keyframes`` views captured on a ring around the cabin, fused into the coarse
+TSDF, and a NeRF trained ``--train`` steps on them; then one planning step of each
+variant from the same position.  Prints T_s, T_train, T_query (with N_query), T_planner and
+T_SP per variant, and N / T_query for g_phi and for the NeRF.  Goal on 2 cores: T_SP <= 1 s
+for V6 (the paper: 1.77 s on two RTX 3090).
+"""
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+
+from gainfield.camera import look_at, view_pose
+from gainfield.keyframe import Keyframe
+from gainfield.nerf import Nerf, config_for_scene, field_box
+from gainfield.planner import GainFieldPlanner, PlannerConfig, fit_gain_field
+from gainfield.rendering import GroundTruthRenderer
+from gainfield.scene import load_scene
+from gainfield.diagrams.mission import make_volume_factory
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--keyframes", type=int, default=8)
+    parser.add_argument("--train", type=int, default=300)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    scene = load_scene("cabin")
+    cam = scene.camera_model()
+    r = GroundTruthRenderer(scene)
+    c = np.array(scene.config.scene_center)
+    vol = make_volume_factory(scene)()
+    nerf = Nerf(*field_box(scene), config_for_scene(scene))
+    for k in range(args.keyframes):
+        a = math.pi * k / args.keyframes  # half a ring: one side of the cabin seen
+        p = c + np.array([3.6 * math.cos(a), 3.6 * math.sin(a), 0.3])
+        X = view_pose(p, *look_at(p, c))
+        rgb, d = r.render(X)
+        vol.integrate(d, cam, X)
+        nerf.add_keyframe(Keyframe(rgb, d, X, cam.K, float(k), k))
+    nerf.train(args.train)
+    lo, hi = scene.flight_bounds()
+    p_s = c + np.array([3.6, 0.0, 0.3])
+    print(f"cabin, {args.keyframes} keyframes, NeRF trained {args.train} steps, torch threads {args.threads}")
+    print(f"{'variant':8s} {'T_s':>7s} {'T_train':>8s} {'T_query':>8s} {'N_query':>8s} "
+          f"{'T_planner':>9s} {'T_SP':>7s} {'R2':>6s} {'path m':>7s} status")
+    for variant in ("V6", "V5", "V3"):
+        cfg = PlannerConfig.for_scene(scene, variant, uncertainty_rays=400)
+        planner = GainFieldPlanner(cfg, cam, lo, hi, c, scene.config.planning.d_f)
+        res = planner.plan_step(vol, nerf, p_s)
+        t = res.timing
+        print(f"{variant:8s} {t['T_s']:7.2f} {t['T_train']:8.3f} {t['T_query']:8.3f} {res.n_query:8d} "
+              f"{t['T_planner']:9.3f} {t['T_SP']:7.3f} {res.fit_r2:6.2f} {res.path_length():7.2f} {res.status}")
+    # Side by side: the same query points through g_phi and through the NeRF.
+    cfg = PlannerConfig.for_scene(scene, "V6", uncertainty_rays=400)
+    planner = GainFieldPlanner(cfg, cam, lo, hi, c, scene.config.planning.d_f)
+    locs, _ = planner.sample_locations(vol, p_s)
+    best = planner.best_directions(vol, nerf, locs)
+    gains = np.array([v.gain for v in best])
+    model, _ = fit_gain_field(locs, gains / gains.max(), lo, hi, cfg, np.random.default_rng(0))
+    pts = planner.free_locations(vol, p_s, cfg.l_s)[:200]
+    t = time.perf_counter()
+    for _ in range(26):  # one call per A* expansion (26 neighbours) in the planner
+        model.predict(pts[:26])
+    t_mlp = (time.perf_counter() - t) / (26 * 26)
+    t = time.perf_counter()
+    planner.point_gain_direct(vol, nerf, pts[:26])
+    t_nerf = (time.perf_counter() - t) / 26
+    print(f"gain query: g_phi {1e3 * t_mlp:.3f} ms/point ({1 / t_mlp:,.0f} points/s), "
+          f"NeRF {1e3 * t_nerf:.1f} ms/point ({1 / t_nerf:,.1f} points/s), speed-up {t_nerf / t_mlp:,.0f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,147 @@
+"""Closed-loop mission on a tiny scene, tracker accuracy, scenario errors."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from gainfield.config_io import ConfigError
+from gainfield.control import TrackerLimits, Waypoint
+from gainfield.plan import Plan
+from gainfield.diagrams.flight import add_flight_stack, initial_state
+from gainfield.diagrams.mission import run_mission
+from gainfield.diagrams.scenario import Scenario, load_scenario
+
+
+def tiny_scenario(**kw) -> Scenario:
+    s = Scenario(scene="cabin", variant="V6", seed=0, view_budget=7, image_scale=0.1,
+                 sim_time_limit=120.0)
+    s.nerf.iterations = 4
+    s.nerf.final_iterations = 20
+    s.nerf.rays_per_step = 256
+    s.nerf.resolutions = [32, 64]
+    s.nerf.uncertainty_rays = 64
+    s.planner.n_loc = 16
+    s.planner.uncertainty_rays = 32
+    s.planner.filter_rays = 32
+    s.planner.mlp_epochs = 30
+    s.planner.seed_views = 5
+    s.evaluation.heldout_views = 1
+    s.evaluation.points = 5000
+    s.evaluation.per_step_views = 1
+    s.evaluation.per_step_points = 2000
+    s.evaluation.mesh_resolution = 0.1
+    s.evaluation.images_saved = 1
+    for k, v in kw.items():
+        setattr(s, k, v)
+    return s
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    a = tmp_path_factory.mktemp("mission_a")
+    b = tmp_path_factory.mktemp("mission_b")
+    return (run_mission(tiny_scenario(), a, progress=False), a,
+            run_mission(tiny_scenario(), b, progress=False), b)
+
+
+def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
+    result, out, _, _ = two_runs
+    assert result["status"] == "view budget captured", result.get("error")
+    assert result["views_captured"] == 7 and result["views_missed"] == 0
+    assert len(result["steps"]) >= 1
+    for name in ("metrics.json", "trajectory.csv", "replay.html", "trajectory_top.png",
+                 "quality_per_step.png", "nerf/nerf.pt"):
+        assert (out / name).exists(), name
+    assert len(list((out / "keyframes").glob("rgb_*.png"))) == 7
+    assert list((out / "heldout").glob("*.png"))
+    ev = result["evaluation"]
+    for k in ("psnr", "ssim", "accuracy_cm", "completion_cm", "completion_ratio"):
+        assert k in ev
+    # Clear of the surfaces along the whole flight, not only at waypoints.
+    traj = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    assert np.min(cabin.distance_to_surface(traj[:, 1:])) > 0.3
+    assert result["min_clearance_m"] > 0.3 and result["collision"] is None
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["scenario"]["variant"] == "V6" and "drake" in saved["versions"]
+    for step in result["steps"]:
+        assert step["T_SP"] == pytest.approx(step["T_train"] + step["T_query"] + step["T_planner"],
+                                             abs=1e-3)
+
+
+def test_one_seed_gives_the_same_mission_twice(two_runs):
+    a, _, b, _ = two_runs
+    keys = ("views_captured", "path_length_m", "simulated_time_s", "min_clearance_m", "nerf_iterations")
+    assert {k: a[k] for k in keys} == {k: b[k] for k in keys}
+    for k in ("psnr", "ssim", "accuracy_cm", "completion_cm", "completion_ratio"):
+        assert a["evaluation"][k] == b["evaluation"][k], k
+    assert [s["goal"] for s in a["steps"]] == [s["goal"] for s in b["steps"]]
+
+
+def _track(plan: Plan, t_end: float, limits=TrackerLimits()):
+    from gainfield.scene import load_scene
+
+    scene = load_scene("cabin")
+    builder = DiagramBuilder()
+    stack = add_flight_stack(builder, scene, camera=scene.camera_model().scaled(0.05), limits=limits)
+    src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))
+    builder.Connect(src.get_output_port(0), stack.tracker.plan_input)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    stack.plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(initial_state(scene))
+    sim.Initialize()
+    samples = []
+    tracker_ctx = stack.tracker.GetMyContextFromRoot(ctx)
+    while ctx.get_time() < t_end:
+        sim.AdvanceTo(ctx.get_time() + 0.02)
+        x = stack.plant.GetMyContextFromRoot(ctx).get_continuous_state_vector().CopyToVector()
+        ts = tracker_ctx.get_abstract_state(0).get_value()
+        ref = ts.leg.sample(ctx.get_time())
+        samples.append((ctx.get_time(), x.copy(), ref[0].copy()))
+    return scene, samples
+
+
+def test_tracker_follows_a_1m_step_with_bounded_overshoot():
+    from gainfield.scene import load_scene
+
+    p0, yaw0 = load_scene("cabin").start_pose()
+    goal = p0 + np.array([0.0, 1.0, 0.0])
+    plan = Plan(1, [Waypoint(goal, yaw0, 0.0, view=False)])
+    _, samples = _track(plan, 8.0, TrackerLimits(max_speed=2.0, max_acceleration=2.0))
+    y = np.array([s[1][1] for s in samples]) - p0[1]
+    assert y.max() < 1.05, "overshoot under 5 cm"
+    assert abs(y[-1] - 1.0) < 0.01, "settles on the step"
+    z = np.array([s[1][2] for s in samples]) - p0[2]
+    assert np.max(np.abs(z)) < 0.05, "holds altitude"
+
+
+def test_tracker_follows_a_1mps_line_within_5cm_rms():
+    from gainfield.scene import load_scene
+
+    p0, yaw0 = load_scene("cabin").start_pose()
+    goal = p0 + np.array([0.0, 4.0, 0.0])
+    plan = Plan(1, [Waypoint(goal, yaw0, 0.0, view=False)])
+    _, samples = _track(plan, 9.0, TrackerLimits(max_speed=1.0, max_acceleration=1.0))
+    err = np.array([np.linalg.norm(s[1][:3] - s[2]) for s in samples])
+    speeds = np.array([np.linalg.norm(s[1][6:9]) for s in samples])
+    assert speeds.max() == pytest.approx(1.0, abs=0.1), "the leg reaches 1 m/s"
+    assert math.sqrt(np.mean(err**2)) < 0.05
+
+
+def test_bad_scenario_names_the_field(tmp_path):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("variant: V6\nnerf: {iteratons: 3}\n")
+    with pytest.raises(ConfigError, match=r"s.yaml.*iteratons"):
+        load_scenario(bad)
+    bad.write_text("seed: zero\n")
+    with pytest.raises(ConfigError, match=r"s.yaml: field 'seed'"):
+        load_scenario(bad)
+    bad.write_text("variant: V9\n")
+    with pytest.raises(ConfigError, match=r"field 'variant': 'V9'"):
+        run_mission(load_scenario(bad), tmp_path / "out", progress=False)
