@@ -32,8 +32,8 @@ class NerfParams:
     evaluation."""
 
     period: float = 1.0
-    iterations: int = 25
-    final_iterations: int = 1000
+    iterations: int = 10
+    final_iterations: int = 500
     rays_per_step: int = 1024
     resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
     channels: int = 8
