@@ -145,3 +145,19 @@ def test_bad_scenario_names_the_field(tmp_path):
     bad.write_text("variant: V9\n")
     with pytest.raises(ConfigError, match=r"field 'variant': 'V9'"):
         run_mission(load_scenario(bad), tmp_path / "out", progress=False)
+
+
+def test_a_crashed_mission_keeps_what_it_captured(tmp_path, monkeypatch):
+    from gainfield.planner import GainFieldPlanner
+
+    def broken(self, vol, nerf, p_s):
+        raise RuntimeError("planner exploded")
+
+    monkeypatch.setattr(GainFieldPlanner, "plan_step", broken)
+    result = run_mission(tiny_scenario(), tmp_path, progress=False)
+    assert result["status"] == "error" and "planner exploded" in result["error"]
+    assert result["views_captured"] == 5, "the seed views were captured before the crash"
+    assert len(list((tmp_path / "keyframes").glob("rgb_*.png"))) == 5
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["status"] == "error" and (tmp_path / "trajectory.csv").exists()
+    assert (tmp_path / "replay.html").exists()
