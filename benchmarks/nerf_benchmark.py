@@ -67,7 +67,7 @@ def main():
     print(f"cabin, {len(kfs)} keyframes, {args.views} held-out views, torch threads {args.threads}")
     print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'depth L1 cm':>11s} {'ms/step':>8s}")
     checkpoints = [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
-    trained, iters = 0.0, 0
+    trained = 0.0
     for c in checkpoints:
         t0 = time.perf_counter()
         n0 = nerf.iteration

@@ -60,8 +60,10 @@ def add_flight_stack(builder, scene: Scene, camera: CameraModel | None = None,
     plant = builder.AddSystem(make_quadrotor_plant(params))
     plant.set_name("quadrotor")
     size = max(1.0, scene.config.vehicle_clearance / 0.3)  # draw the vehicle visibly in big scenes
-    geometry = builder.AddSystem(VehicleGeometry(scene_graph, camera, params,
-                                                 airframe_scale=size))
+    cam_cfg = scene.config.camera
+    geometry = builder.AddSystem(VehicleGeometry(
+        scene_graph, camera, params, airframe_scale=size,
+        pitch_limits=(cam_cfg.pitch_min_deg, cam_cfg.pitch_max_deg)))
     geometry.set_name("vehicle_geometry")
     builder.Connect(plant.get_output_port(0), geometry.state_input)
     builder.Connect(geometry.get_output_port(0), scene_graph.get_source_pose_port(geometry.source_id))

@@ -228,7 +228,7 @@ class GainFieldPlanner:
         self.center = np.asarray(scene_center, float)
         self.d_far = float(d_far)
         self.rng = np.random.default_rng(cfg.seed)
-        self.filter_rays = TsdfVolume.view_rays(None, camera, cfg.filter_rays, seed=cfg.seed)
+        self.filter_rays = TsdfVolume.view_rays(camera, cfg.filter_rays, seed=cfg.seed)
 
     # -- candidate locations -----------------------------------------------------------------
     def free_locations(self, vol: TsdfVolume, p_s: np.ndarray, radius: float) -> np.ndarray:

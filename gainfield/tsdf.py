@@ -35,7 +35,6 @@ voxel: the surface and the truncation band behind it), EMPTY (observed, not occu
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 from scipy import ndimage
@@ -443,7 +442,8 @@ class TsdfVolume:
         out[k[good]] = t[good]
         return out
 
-    def view_rays(self, camera: CameraModel, num_rays: int, seed: int = 0) -> np.ndarray:
+    @staticmethod
+    def view_rays(camera: CameraModel, num_rays: int, seed: int = 0) -> np.ndarray:
         """``num_rays`` pixel rays (camera frame) on a seeded uniform sample of pixels."""
         rng = np.random.default_rng(seed)
         u = rng.uniform(-0.5, camera.width - 0.5, num_rays)

@@ -1,6 +1,7 @@
 """VehicleGeometry: the airframe and the stabilised gimbal camera frame in SceneGraph.
 
-Inputs: ``state`` (12, QuadrotorPlant state), ``gimbal_pitch`` (1, rad, elevation).
+Inputs: ``state`` (12, QuadrotorPlant state), ``gimbal_pitch`` (1, rad, elevation; clamped to
+the gimbal's range ``pitch_limits`` in degrees).
 Output: ``geometry_pose`` (FramePoseVector) for two frames, ``vehicle_body`` (the
 airframe, at X_WB) and ``gimbal_camera`` (the camera frame C, +z along the optical axis,
 following the heading and the commanded pitch, not the airframe's roll and pitch).
@@ -49,9 +50,10 @@ def _frustum_edges(camera: CameraModel, depth: float):
 class VehicleGeometry(LeafSystem):
     def __init__(self, scene_graph, camera: CameraModel,
                  params: QuadrotorParams = QuadrotorParams(), frustum_depth: float = 0.4,
-                 airframe_scale: float = 1.0):
+                 airframe_scale: float = 1.0, pitch_limits=(-80.0, 60.0)):
         super().__init__()
         self._params = params
+        self._pitch_lo, self._pitch_hi = (math.radians(a) for a in pitch_limits)
         self.source_id = scene_graph.RegisterSource("vehicle")
         self.body_frame_id = scene_graph.RegisterFrame(self.source_id,
                                                        GeometryFrame("vehicle_body"))
@@ -76,7 +78,8 @@ class VehicleGeometry(LeafSystem):
 
     def CalcFramePoses(self, context, output):
         x = self.state_input.Eval(context)
-        pitch = float(self.pitch_input.Eval(context)[0])
+        # The gimbal's mechanical range (scene camera config) bounds the commanded pitch.
+        pitch = float(np.clip(self.pitch_input.Eval(context)[0], self._pitch_lo, self._pitch_hi))
         poses = output.get_mutable_value()
         poses.clear()
         X_WB = np.eye(4)
@@ -84,7 +87,3 @@ class VehicleGeometry(LeafSystem):
         X_WB[:3, 3] = x[:3]
         poses.set_value(self.body_frame_id, RigidTransform(X_WB))
         poses.set_value(self.camera_frame_id, RigidTransform(camera_pose(x, pitch, self._params)))
-
-
-def gimbal_pitch_limits(pitch: float, lo_deg: float = -80.0, hi_deg: float = 60.0) -> float:
-    return float(np.clip(pitch, math.radians(lo_deg), math.radians(hi_deg)))

@@ -150,3 +150,17 @@ def test_keyframe_save_load_round_trip(tmp_path):
     assert np.array_equal(back.rgb, kf.rgb) and np.array_equal(back.depth, kf.depth)
     assert np.allclose(back.X_WC, kf.X_WC) and back.time == 1.5 and back.index == 3
     assert back.camera().focal == pytest.approx(CameraModel(8, 6).focal)
+
+
+def test_gimbal_pitch_is_clamped_to_its_range(cabin):
+    from pydrake.geometry import SceneGraph as SG
+
+    sg = SG()
+    vg = VehicleGeometry(sg, CameraModel(8, 8), pitch_limits=(-30.0, 20.0))
+    ctx = vg.CreateDefaultContext()
+    vg.state_input.FixValue(ctx, hover_state([0, 0, 1], 0.0))
+    for cmd, expected in ((-1.2, -30.0), (0.1, math.degrees(0.1)), (0.9, 20.0)):
+        vg.pitch_input.FixValue(ctx, [cmd])
+        X = vg.get_output_port(0).Eval(ctx).value(vg.camera_frame_id).GetAsMatrix4()
+        pitch = math.degrees(math.asin(X[2, 2]))
+        assert pitch == pytest.approx(expected, abs=1e-9)
