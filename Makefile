@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "gainfield needs Python 3.11, found " + sys.version' 
+	# Open3D's wheel links the system library libusb-1.0: install it where missing (as root).
+	@ldconfig -p | grep -q libusb-1.0 || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null) ; } || { echo "gainfield needs the system library libusb-1.0 (Debian/Ubuntu: sudo apt-get install libusb-1.0-0)"; exit 1; }
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
 	# The CPU build of torch first (a plain 'torch' would pull a multi-GB CUDA build).

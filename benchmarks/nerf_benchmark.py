@@ -4,7 +4,7 @@ wall time, ms per training step, ms per uncertainty query.
     python benchmarks/nerf_benchmark.py [--budget 300] [--views 8] [--threads 2]
 
 The keyframes are rendered by the project around the building (two rings, 14 azimuths);
-held-out views are a seeded subset of the scene's 200; at query time the NeRF samples
+held-out views are evenly spread validation views of the scene (never its test views); at query time the NeRF samples
 around the depth the coarse TSDF (fused from the same keyframes) predicts.  Goals on 2
 cores: step <= 60 ms, one view's uncertainty <= 30 ms, PSNR >= 25 dB within 300 s.
 """
@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from gainfield.camera import look_at, view_pose
+from gainfield.evaluation import evenly_spaced
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import depth_l1, psnr
 from gainfield.nerf import Nerf, config_for_scene, field_box
@@ -42,7 +43,7 @@ def keyframes_around(scene, renderer, n=28):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--budget", type=float, default=300.0, help="training seconds")
-    parser.add_argument("--views", type=int, default=8, help="held-out views evaluated")
+    parser.add_argument("--views", type=int, default=16, help="validation views evaluated")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -56,16 +57,16 @@ def main():
     vol = TsdfVolume(lo - [0, 0, 0.6], hi, p.l_res, p.truncation, p.d_n, p.d_f)
     for kf in kfs:
         vol.integrate(kf.depth, cam, kf.X_WC)
-    rng = np.random.default_rng(args.seed)
-    views = [scene.heldout_views()[i] for i in sorted(rng.choice(200, args.views, replace=False))]
+    validation = scene.heldout_views("validation")  # never the test views: this tunes defaults
+    views = [validation[i] for i in evenly_spaced(len(validation), args.views)]
     gts = [renderer.render(X) for X in views]
     guesses = [depth_image(vol, cam, X) for X in views]
 
     nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed))
     for kf in kfs:
         nerf.add_keyframe(kf)
-    print(f"cabin, {len(kfs)} keyframes, {args.views} held-out views, torch threads {args.threads}")
-    print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'depth L1 cm':>11s} {'ms/step':>8s}")
+    print(f"cabin, {len(kfs)} keyframes, {len(views)} validation views, torch threads {args.threads}")
+    print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'+-sem':>6s} {'depth L1 cm':>11s} {'ms/step':>8s}")
     checkpoints = [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
     trained = 0.0
     for c in checkpoints:
@@ -81,12 +82,13 @@ def main():
             out = nerf.render(cam, X, depth_guess=g)
             ps.append(psnr(out["rgb"], rgb))
             dl.append(depth_l1(out["depth"], depth))
-        print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}")
+        sem = np.std(ps, ddof=1) / math.sqrt(len(ps)) if len(ps) > 1 else float("nan")
+        print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {sem:6.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}")
     t = time.perf_counter()
     for X in views[:5]:
         nerf.view_uncertainty(cam, [X])
     one = 1000 * (time.perf_counter() - t) / 5
-    poses = [scene.heldout_views()[i] for i in range(100)]
+    poses = validation[:100]
     t = time.perf_counter()
     nerf.view_uncertainty(cam, poses)
     hundred = 1000 * (time.perf_counter() - t)

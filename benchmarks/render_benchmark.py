@@ -26,7 +26,7 @@ def main():
     for name in SHIPPED_SCENES:
         scene = load_scene(name)
         renderer = GroundTruthRenderer(scene)
-        views = scene.heldout_views()
+        views = scene.heldout_views("validation")
         renderer.render(views[0])  # warm-up (loads textures)
         times = []
         for k in range(args.frames):

@@ -2,6 +2,7 @@
 
     gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6
     gainfield demo --scene cabin --out runs/demo      # fly a ring of views, capture RGB-D
+    gainfield evaluate runs/cabin-v6                   # re-score a stored mission
     gainfield scenes                                   # list the shipped scenes
     gainfield scene-info PATH_OR_NAME [--overrides Y]  # load any scene and describe it
 """
@@ -51,7 +52,8 @@ def _cmd_mission(args) -> int:
         s.image_scale = min(s.image_scale, 0.25)
         s.nerf.final_iterations = min(s.nerf.final_iterations, 100)
         s.nerf.iterations = min(s.nerf.iterations, 5)
-        s.evaluation.heldout_views = min(s.evaluation.heldout_views, 2)
+        s.evaluation.test_views = 8 if s.evaluation.test_views == 0 else min(s.evaluation.test_views, 8)
+        s.evaluation.per_step_views = min(s.evaluation.per_step_views, 2)
         s.evaluation.points = min(s.evaluation.points, 20000)
         s.planner.n_loc = min(s.planner.n_loc, 30)
         s.planner.mlp_epochs = min(s.planner.mlp_epochs, 100)
@@ -67,6 +69,21 @@ def _cmd_mission(args) -> int:
     if args.live:
         input("Meshcat stays open; press Enter to exit. ")
     return 0 if result["status"] in ("view budget captured",) or result["status"].startswith("planner finished") else 1
+
+
+def _cmd_evaluate(args) -> int:
+    from gainfield.diagrams.evaluate import rescore
+
+    r = rescore(args.run, out=args.out, test_views=args.test_views, fine_tsdf=not args.no_fine_tsdf)
+    keys = ("psnr", "psnr_std", "views_evaluated", "ssim", "depth_l1_cm", "accuracy_cm",
+            "completion_cm", "completion_ratio", "seen_fraction", "uncertainty_error_spearman")
+    summary = {k: r.get(k) for k in keys}
+    summary["ceiling"] = {k: r["ceiling"][k] for k in ("accuracy_cm", "completion_cm", "completion_ratio")}
+    fine = r.get("fine_tsdf", {})
+    summary["fine_tsdf"] = {k: fine.get(k) for k in ("psnr", "accuracy_cm", "completion_cm",
+                                                      "completion_ratio", "error") if k in fine}
+    print(json.dumps(summary, indent=2, default=float))
+    return 0
 
 
 def _cmd_scenes(args) -> int:
@@ -141,6 +158,18 @@ def build_parser() -> argparse.ArgumentParser:
     mission.add_argument("--no-progress", action="store_true", help="no progress bar")
     mission.set_defaults(func=_cmd_mission)
 
+    evaluate = sub.add_parser(
+        "evaluate", help="re-score a stored mission folder with the current evaluation protocol",
+        description="Loads a mission folder's scenario, keyframes and NeRF, rebuilds its coarse "
+                    "TSDF, and scores it on the scene's test views and surface (writes "
+                    "evaluation.json into the folder, or --out).")
+    evaluate.add_argument("run", help="a mission's results folder")
+    evaluate.add_argument("--out", default=None, help="folder for evaluation.json (default: RUN)")
+    evaluate.add_argument("--test-views", type=int, default=None,
+                          help="evaluate an evenly spread subset of this many test views (default: all)")
+    evaluate.add_argument("--no-fine-tsdf", action="store_true", help="skip the fine-TSDF reference")
+    evaluate.set_defaults(func=_cmd_evaluate)
+
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)
 
@@ -156,11 +185,12 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     _set_threads(args.threads)
     from gainfield.config_io import ConfigError
+    from gainfield.diagrams.evaluate import EvaluateError
     from gainfield.scene import SceneError
 
     try:
         return args.func(args)
-    except (SceneError, ConfigError) as e:
+    except (SceneError, ConfigError, EvaluateError) as e:
         print(f"gainfield: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

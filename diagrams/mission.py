@@ -59,6 +59,7 @@ class Mission:
     meshcat: object
     view_budget: int
     per_step: list = dataclasses.field(default_factory=list)
+    evaluations: dict = dataclasses.field(default_factory=dict)
 
 
 def scene_scale(scene: Scene) -> float:
@@ -161,6 +162,7 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     error = None
     bar = _progress(progress, m.view_budget)
     drawn = 0
+    evaluated_steps = 0
     try:
         simulator.Initialize()
         plan_port = m.planner.GetOutputPort("plan")
@@ -177,8 +179,11 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
             while len(m.planner.results) > drawn:
                 _draw_step(meshcat, m, drawn, context.get_time())
                 drawn += 1
-            if s.evaluation.per_step and len(m.planner.results) > len(m.per_step):
-                m.per_step.append(_quick_evaluation(m, len(m.planner.results)))
+            steps = len(m.planner.results)
+            if (s.evaluation.per_step and steps > evaluated_steps
+                    and steps % max(1, s.evaluation.per_step_every) == 0):
+                m.per_step.append(_step_evaluation(m, steps))
+                evaluated_steps = steps
             plan = plan_port.Eval(m.planner.GetMyContextFromRoot(context))
             done = prog_port.Eval(m.stack.tracker.GetMyContextFromRoot(context))[2] > 0.5
             bar(len(m.stack.log), context.get_time(), len(m.planner.results), plan.status)
@@ -257,62 +262,51 @@ def _draw_step(meshcat, m: Mission, k: int, t: float) -> None:
         meshcat.SetProperty(f"/map/step_{k - 1:03d}", "visible", False, t)
 
 
-def _quick_evaluation(m: Mission, step: int) -> dict:
-    """Cheap per-step quality: PSNR of a few held-out views at reduced resolution, and the
-    completion ratio of a coarse NeRF mesh on fewer points (for the per-step plot)."""
-    from gainfield.rendering import GroundTruthRenderer
+def _evaluation(m: Mission, subset: int = 0):
+    """The mission's evaluation protocol (gainfield.evaluation), built once: the test
+    views' ground truth and the surface samples; ``subset`` views for the per-step curve
+    share the final evaluation's surface samples."""
+    from gainfield.evaluation import Evaluation
 
-    ev, scene = m.scenario.evaluation, m.scene
-    cam = m.stack.camera.scaled(ev.per_step_scale)
-    views = scene.heldout_views()
-    pick = np.linspace(0, len(views) - 1, ev.per_step_views).astype(int)
-    r = GroundTruthRenderer(scene, cam)
-    ps = []
-    for i in pick:
-        rgb, _ = r.render(views[i])
-        pred = m.trainer.nerf.render(cam, views[i], depth_guess=depth_image(m.mapper.volume, cam, views[i]))
-        ps.append(psnr(pred["rgb"], rgb))
-    lo, hi = scene.evaluation_bounds()
-    mesh = m.trainer.nerf.mesh(lo, hi, scene.config.planning.l_res / 2.0)
-    sm = mesh_metrics(mesh, scene, count=ev.per_step_points, seed=0)
-    return {"step": step, "views": len(m.stack.log), "psnr": float(np.mean(ps)),
-            "completion_ratio": sm.completion_ratio, "accuracy_cm": 100 * sm.accuracy}
+    ev = m.scenario.evaluation
+    key = ("per_step", subset) if subset else ("final", ev.test_views)
+    if key not in m.evaluations:
+        surface = next(iter(m.evaluations.values())).surface if m.evaluations else None
+        m.evaluations[key] = Evaluation(m.scene, m.stack.camera, points=ev.points,
+                                        subset=subset or ev.test_views, surface=surface,
+                                        pixels=ev.per_step_pixels if subset else 0)
+    return m.evaluations[key]
+
+
+def _mesh_resolution(m: Mission) -> float:
+    return m.scenario.evaluation.mesh_resolution or m.scene.config.planning.l_res / 5.0
+
+
+def _step_evaluation(m: Mission, step: int) -> dict:
+    """Quality after a planning step: the final protocol on a fixed subset of the test
+    views (same resolution, same surface samples), so each point estimates the final
+    figure with the standard error it states."""
+    from gainfield.evaluation import evaluate_nerf
+
+    t = time.perf_counter()
+    ev = _evaluation(m, subset=m.scenario.evaluation.per_step_views)
+    rec, _ = evaluate_nerf(ev, m.trainer.nerf, m.mapper.volume, _mesh_resolution(m))
+    return {"step": step, "views": len(m.stack.log), "nerf_iterations": m.trainer.nerf.iteration,
+            "psnr": rec["psnr"], "psnr_sem": rec["psnr_sem"], "ssim": rec["ssim"],
+            "completion_ratio": rec["completion_ratio"], "accuracy_cm": rec["accuracy_cm"],
+            "completion_cm": rec["completion_cm"], "views_evaluated": rec["views_evaluated"],
+            "wall_s": time.perf_counter() - t}
 
 
 def _evaluate(m: Mission, out: Path) -> dict:
-    from PIL import Image
+    """The final evaluation (gainfield.evaluation.evaluate_reconstruction)."""
+    from gainfield.evaluation import evaluate_reconstruction
 
-    s, scene = m.scenario, m.scene
-    nerf = m.trainer.nerf
-    cam = m.stack.camera
-    vol = m.mapper.volume
-    ev = s.evaluation
-    rng = np.random.default_rng(s.seed)
-    all_views = scene.heldout_views()
-    pick = sorted(rng.choice(len(all_views), min(ev.heldout_views, len(all_views)), replace=False))
-    from gainfield.rendering import GroundTruthRenderer
-
-    gt_renderer = GroundTruthRenderer(scene, cam)
-    ps, ss = [], []
-    (out / "heldout").mkdir(exist_ok=True)
-    for j, i in enumerate(pick):
-        X = all_views[i]
-        rgb, _ = gt_renderer.render(X)
-        pred = nerf.render(cam, X, depth_guess=depth_image(vol, cam, X))
-        ps.append(psnr(pred["rgb"], rgb))
-        ss.append(ssim(pred["rgb"], rgb))
-        if j < ev.images_saved:
-            Image.fromarray(np.concatenate([pred["rgb"], rgb], axis=1)).save(
-                out / "heldout" / f"view_{i:03d}_render_vs_truth.png")
-    lo, hi = scene.evaluation_bounds()
-    res = ev.mesh_resolution or scene.config.planning.l_res / 5.0
-    mesh = nerf.mesh(lo, hi, res)
-    if len(mesh.faces):
-        mesh.export(out / "mesh.ply")
-    sm = mesh_metrics(mesh, scene, count=ev.points, seed=s.seed)
-    return {"psnr": float(np.mean(ps)) if ps else float("nan"),
-            "ssim": float(np.mean(ss)) if ss else float("nan"),
-            "heldout_views": [int(i) for i in pick], **sm.as_dict(), "mesh_resolution_m": res}
+    s = m.scenario
+    subset = _evaluation(m, subset=s.evaluation.per_step_views).view_ids if s.evaluation.per_step_views else ()
+    return evaluate_reconstruction(_evaluation(m), m.trainer.nerf, m.mapper.volume, m.stack.log.keyframes,
+                                   _mesh_resolution(m), out=out, images_saved=s.evaluation.images_saved,
+                                   subset_ids=subset, fine_tsdf=s.evaluation.fine_tsdf)
 
 
 def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, flight_wall: float,
@@ -346,6 +340,9 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
         wall["final_training_s"] = time.perf_counter() - t
         t = time.perf_counter()
         try:
+            if s.evaluation.per_step:
+                m.per_step.append({**_step_evaluation(m, len(m.planner.results)),
+                                   "after_final_training": True})
             result["evaluation"] = _evaluate(m, out)
         except Exception as e:  # noqa: BLE001 - keep what was written
             result["evaluation_error"] = "".join(traceback.format_exception(e))

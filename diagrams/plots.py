@@ -42,15 +42,25 @@ def write_plots(out: Path, m, traj: np.ndarray) -> None:
 
     per_step = getattr(m, "per_step", [])
     if per_step:
-        steps = [p["step"] for p in per_step]
+        flight = [p for p in per_step if not p.get("after_final_training")]
+        final = [p for p in per_step if p.get("after_final_training")]
         fig, ax1 = plt.subplots(figsize=(7, 4))
-        ax1.plot(steps, [p["psnr"] for p in per_step], "o-", color="tab:blue")
-        ax1.set_xlabel("planning step")
-        ax1.set_ylabel("held-out PSNR (dB, quick)", color="tab:blue")
+        if flight:
+            ax1.errorbar([p["views"] for p in flight], [p["psnr"] for p in flight],
+                         yerr=[p.get("psnr_sem") or 0 for p in flight], fmt="o-", color="tab:blue",
+                         capsize=3, label="PSNR after a planning step (+- s.e.m.)")
+        for p in final:
+            ax1.errorbar([p["views"]], [p["psnr"]], yerr=[p.get("psnr_sem") or 0], fmt="*",
+                         ms=12, color="tab:blue", capsize=3, label="after the final training")
+        ax1.set_xlabel("views captured")
+        n = per_step[-1].get("views_evaluated", "?")
+        ax1.set_ylabel(f"test PSNR (dB, {n} views, pixel sample)", color="tab:blue")
         ax2 = ax1.twinx()
-        ax2.plot(steps, [p["completion_ratio"] for p in per_step], "s-", color="tab:orange")
-        ax2.set_ylabel("completion ratio (quick)", color="tab:orange")
-        ax1.set_title("reconstruction quality after each planning step")
+        ax2.plot([p["views"] for p in per_step], [p["completion_ratio"] for p in per_step], "s--",
+                 color="tab:orange")
+        ax2.set_ylabel("completion ratio", color="tab:orange")
+        ax1.legend(loc="lower right", fontsize=8)
+        ax1.set_title("reconstruction quality during the mission (test-view subset)")
         fig.tight_layout()
         fig.savefig(out / "quality_per_step.png", dpi=120)
         plt.close(fig)

@@ -45,7 +45,7 @@ class PlannerParams:
     n_loc: int = 100
     top_k: int = 3
     filter_rays: int = 200
-    uncertainty_rays: int = 400
+    uncertainty_rays: int = 400       # rays a candidate view (paper: 1000; PlannerConfig's default)
     mlp_width: int = 64
     mlp_layers: int = 8
     mlp_epochs: int = 300
@@ -57,14 +57,18 @@ class PlannerParams:
 
 @dataclasses.dataclass
 class EvaluationParams:
-    heldout_views: int = 8            # seeded subset of the scene's held-out views
+    """The final evaluation and the per-step curve (``gainfield.evaluation``).  The views
+    are the scene's fixed test split, whatever the seed."""
+
+    test_views: int = 0               # 0: all of the scene's test views; k: k evenly spread
     mesh_resolution: float = 0.0      # metres; 0: the scene's l_res / 5
-    points: int = 300_000             # surface samples for Acc / Comp / C.R.
-    per_step: bool = True             # quick PSNR and C.R. after every planning step
-    per_step_views: int = 2
-    per_step_scale: float = 0.25
-    per_step_points: int = 20_000
+    points: int = 300_000             # ground-truth surface samples in the evaluation box
+    per_step: bool = True             # the final protocol after planning steps ...
+    per_step_every: int = 3           # ... every this many steps (and the last) ...
+    per_step_views: int = 16          # ... on this many evenly spread test views ...
+    per_step_pixels: int = 4000       # ... this many fixed random pixels of each (0: all)
     images_saved: int = 4
+    fine_tsdf: bool = True            # the fine-TSDF reference of the same keyframes
 
 
 @dataclasses.dataclass

@@ -8,14 +8,25 @@ Images (uint8 RGB, or float in [0, 1] with ``data_range=1``):
 - ``depth_l1``: mean |predicted - true| depth over pixels with a valid true depth (finite,
   > 0); a predicted depth that is invalid there counts as 0 (its error is the true depth).
 
-Surfaces, with the iMAP / NICE-SLAM definitions on point samples (both surfaces cropped
-to the scene's evaluation box, ~300k seeded points each, nearest neighbours by SciPy's
-k-d tree):
+Surfaces, with the iMAP / NICE-SLAM definitions on seeded uniform point samples (nearest
+neighbours by SciPy's k-d tree), under this crop rule: *crop what is scored, never what it
+is scored against*.  With B the scene's evaluation box and B+ the box grown by a margin
+(10% of its diagonal):
 
-- Accuracy: mean distance from reconstructed points to the nearest ground-truth point;
-- Completion: mean distance from ground-truth points to the nearest reconstructed point;
-- Completion ratio: share of ground-truth points closer than the threshold to the
+- Accuracy: mean distance from each reconstructed point **in B** to the **whole**
+  ground-truth surface (sampled in B+; a point farther than the margin from every sample
+  in B+ is measured to the exact ground-truth mesh);
+- Completion: mean distance from each ground-truth point **in B** to the **whole**
+  reconstruction (sampled in B+);
+- Completion ratio: share of ground-truth points in B closer than the threshold to the
   reconstruction.
+
+Both surfaces are sampled at the same density: ``count`` points over the ground truth's
+area in B, and as many points per square metre on everything else (capped at 4 x count
+for a reconstruction of huge area).  So a reconstructed floor that continues past the
+box's lower face is measured to the real floor beside it, not to the nearest wall.  The
+ceiling of these figures (the ground truth scored against a second sample of itself) is
+what sampling alone costs: :func:`surface_ceiling`.
 
 An empty reconstruction (nothing inside the box) is not an error: it gets the documented
 worst case, Accuracy = Completion = inf and Completion ratio = 0, with ``empty=True``.
@@ -120,12 +131,122 @@ def sample_mesh_in_box(mesh, lo, hi, count: int = 300_000, seed: int = 0) -> np.
     return np.asarray(pts)
 
 
+def _inside(points: np.ndarray, lo, hi) -> np.ndarray:
+    return np.all((points >= lo) & (points <= hi), axis=1)
+
+
+@dataclasses.dataclass
+class SurfaceSample:
+    """Points on a surface inside the grown box, and which of them lie in the box."""
+
+    points: np.ndarray   # (N, 3)
+    inside: np.ndarray   # (N,) bool
+    area_in_box: float   # m^2 of the surface inside the box
+
+
+def sample_surface_protocol(mesh, lo, hi, margin: float, density: float | None = None,
+                            count: int = 300_000, seed: int = 0,
+                            max_count: int | None = None) -> SurfaceSample:
+    """Samples ``mesh`` in the box grown by ``margin`` at ``density`` points per m^2 (or,
+    with ``density=None``, ``count`` points over its area inside [lo, hi])."""
+    import trimesh
+
+    from gainfield.scene import crop_mesh
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    empty = SurfaceSample(np.zeros((0, 3)), np.zeros(0, bool), 0.0)
+    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
+        return empty
+    grown = crop_mesh(mesh, lo - margin, hi + margin)
+    if len(grown.faces) == 0 or grown.area <= 0:
+        return empty
+    boxed = crop_mesh(grown, lo, hi)
+    area_in = float(boxed.area) if len(boxed.faces) else 0.0
+    if density is None:
+        if area_in <= 0:
+            return SurfaceSample(np.zeros((0, 3)), np.zeros(0, bool), 0.0)
+        density = count / area_in
+    n = int(round(density * grown.area))
+    if max_count is not None:
+        n = min(n, max_count)
+    if n <= 0:
+        return empty
+    pts, _ = trimesh.sample.sample_surface(grown, n, seed=seed)
+    pts = np.asarray(pts)
+    return SurfaceSample(pts, _inside(pts, lo, hi), area_in)
+
+
+def evaluation_margin(lo, hi) -> float:
+    """How far past the evaluation box the surfaces are sampled: 10% of its diagonal."""
+    return 0.1 * float(np.linalg.norm(np.asarray(hi, float) - np.asarray(lo, float)))
+
+
+def protocol_metrics(rec: SurfaceSample, gt: SurfaceSample, threshold: float,
+                     exact_distance=None, margin: float = math.inf) -> SurfaceMetrics:
+    """Accuracy over ``rec``'s points in the box against all of ``gt``'s, completion over
+    ``gt``'s points in the box against all of ``rec``'s (see the module docstring).
+    ``exact_distance`` (points -> distances to the true surface) replaces the sampled
+    distance of reconstructed points farther than ``margin`` from every sample."""
+    if threshold <= 0:
+        raise MetricsError(f"surface metrics: threshold must be positive, got {threshold}")
+    gt_in = gt.points[gt.inside]
+    if len(gt_in) == 0:
+        raise MetricsError("surface metrics: the ground truth has no point in the evaluation box "
+                           "(is the evaluation box around the scene?)")
+    rec_in = rec.points[rec.inside]
+    if len(rec_in) == 0:
+        return SurfaceMetrics(math.inf, math.inf, 0.0, threshold, 0, len(gt_in), empty=True)
+    d_acc, _ = cKDTree(gt.points).query(rec_in, workers=-1)
+    if exact_distance is not None:
+        far = d_acc > margin
+        if far.any():
+            d_acc[far] = np.minimum(d_acc[far], exact_distance(rec_in[far]))
+    d_comp, _ = cKDTree(rec.points).query(gt_in, workers=-1)
+    return SurfaceMetrics(float(d_acc.mean()), float(d_comp.mean()),
+                          float((d_comp < threshold).mean()), threshold, len(rec_in), len(gt_in))
+
+
+class SurfaceEvaluator:
+    """The ground-truth side of the surface protocol for one scene, sampled once (seeded,
+    independent of any mission): scores reconstructed meshes and states the ceiling."""
+
+    def __init__(self, scene, count: int = 300_000, seed: int = 0, threshold: float | None = None):
+        self.scene = scene
+        self.lo, self.hi = scene.evaluation_bounds()
+        self.margin = evaluation_margin(self.lo, self.hi)
+        self.count = int(count)
+        self.seed = int(seed)
+        self.threshold = float(threshold if threshold is not None else scene.config.completion_threshold)
+        self.gt = sample_surface_protocol(scene.ground_truth_mesh(), self.lo, self.hi, self.margin,
+                                          count=self.count, seed=self.seed)
+        if not self.gt.inside.any():
+            raise MetricsError(f"scene '{scene.name}': no ground-truth surface inside the "
+                               f"evaluation box {self.lo.tolist()} - {self.hi.tolist()}")
+        self.density = self.count / self.gt.area_in_box
+
+    @property
+    def ground_truth_points(self) -> np.ndarray:
+        """The ground-truth samples inside the box (what completion is averaged over)."""
+        return self.gt.points[self.gt.inside]
+
+    def sample(self, mesh, seed: int = 1) -> SurfaceSample:
+        return sample_surface_protocol(mesh, self.lo, self.hi, self.margin, density=self.density,
+                                       seed=seed, max_count=4 * self.count)
+
+    def score(self, mesh, seed: int = 1) -> SurfaceMetrics:
+        """Acc / Comp / C.R. of a reconstructed mesh (sampled with ``seed``)."""
+        return protocol_metrics(self.sample(mesh, seed), self.gt, self.threshold,
+                                exact_distance=self.scene.distance_to_surface, margin=self.margin)
+
+    def ceiling(self) -> SurfaceMetrics:
+        """The ground truth scored as a reconstruction (a second, independent sample):
+        the best any method can read under this protocol."""
+        return self.score(self.scene.ground_truth_mesh(), seed=self.seed + 1)
+
+
 def mesh_metrics(reconstructed_mesh, scene, count: int = 300_000, seed: int = 0,
                  threshold: float | None = None) -> SurfaceMetrics:
-    """Surface metrics of a reconstructed mesh against a scene's ground truth, both
-    sampled with ``count`` seeded points inside the scene's evaluation box."""
-    lo, hi = scene.evaluation_bounds()
-    rec = sample_mesh_in_box(reconstructed_mesh, lo, hi, count, seed)
-    gt = scene.sample_surface(count, seed=seed, crop=True)
-    return surface_metrics(rec, gt, threshold if threshold is not None
-                           else scene.config.completion_threshold)
+    """Surface metrics of a reconstructed mesh against a scene's ground truth under the
+    crop rule above (ground truth sampled with ``seed``, the reconstruction with
+    ``seed + 1``)."""
+    return SurfaceEvaluator(scene, count, seed, threshold).score(reconstructed_mesh, seed=seed + 1)

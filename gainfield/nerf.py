@@ -337,11 +337,24 @@ class Nerf:
         map's error cannot hide the surface the NeRF learned).
         """
         v, u = np.mgrid[0:camera.height, 0:camera.width]
-        o, d = camera_rays(camera, X_WC, u.ravel().astype(float), v.ravel().astype(float))
-        g = (np.full(u.size, np.inf, np.float32) if depth_guess is None
+        g = None if depth_guess is None else np.asarray(depth_guess, np.float32).ravel()
+        out = self.render_pixels(camera, X_WC, u.ravel(), v.ravel(), g, chunk=chunk, refine=refine)
+        H, W = camera.height, camera.width
+        return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
+                "variance": out["variance"].reshape(H, W)}
+
+    @torch.no_grad()
+    def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
+                      depth_guess: np.ndarray | None = None, chunk: int = 8192,
+                      refine: bool = True) -> dict:
+        """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
+        depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels."""
+        o, d = camera_rays(camera, X_WC, np.asarray(u, float), np.asarray(v, float))
+        n = len(o)
+        g = (np.full(n, np.inf, np.float32) if depth_guess is None
              else np.asarray(depth_guess, np.float32).ravel())
         rgb, depth, var = [], [], []
-        for a in range(0, u.size, chunk):
+        for a in range(0, n, chunk):
             oo = torch.from_numpy(np.ascontiguousarray(o[a:a + chunk])).to(self.device)
             dd = torch.from_numpy(np.ascontiguousarray(d[a:a + chunk])).to(self.device)
             gg = torch.from_numpy(g[a:a + chunk]).to(self.device)
@@ -353,10 +366,9 @@ class Nerf:
             depth.append(torch.where(out.opacity > 0.5, out.depth,
                                      torch.full_like(out.depth, float("inf"))).cpu())
             var.append(out.variance.cpu())
-        H, W = camera.height, camera.width
-        rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8).reshape(H, W, 3)
-        return {"rgb": rgb, "depth": torch.cat(depth).numpy().reshape(H, W).astype(np.float32),
-                "variance": torch.cat(var).numpy().reshape(H, W)}
+        rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+        return {"rgb": rgb, "depth": torch.cat(depth).numpy().astype(np.float32),
+                "variance": torch.cat(var).numpy()}
 
     def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
                    samples: int = 48) -> torch.Tensor:

@@ -79,7 +79,9 @@ class PlannerConfig:
     top_k: int = 3
     filter_rays: int = 200
     view_cost: ViewCostParams = dataclasses.field(default_factory=ViewCostParams)
-    uncertainty_rays: int = 1000
+    # The paper's R is 1000 rays a view; 400 here keeps T_SP near 0.4 s on 2 cores.  The
+    # scenario's planner.uncertainty_rays (same default) is what a mission runs and records.
+    uncertainty_rays: int = 400
     d_min: float = 2.5
     d_max: float = 4.5
     smc_rounds: int = 2

@@ -305,8 +305,28 @@ class Scene:
         return self._bodies
 
     # -- held-out views ------------------------------------------------------------------
-    def heldout_views(self) -> list[np.ndarray]:
-        """X_WC (4 x 4) of the held-out evaluation views."""
+    def heldout_indices(self, split: str) -> list[int]:
+        """Indices into the held-out views of a split: ``validation`` (odd indices),
+        ``test`` (even) or ``all``.  The halves interleave, so both cover the region alike."""
+        n = self.config.heldout.count
+        if split == "all":
+            return list(range(n))
+        if split == "validation":
+            return list(range(1, n, 2))
+        if split == "test":
+            return list(range(0, n, 2))
+        raise SceneError(f"held-out split must be 'validation', 'test' or 'all', got '{split}'")
+
+    def heldout_views(self, split: str) -> list[np.ndarray]:
+        """X_WC (4 x 4) of the held-out views of ``split`` (see :meth:`heldout_indices`).
+
+        Tune on ``validation``; ``test`` is for the final evaluation
+        (:mod:`gainfield.evaluation`) alone, and a test of the suite checks that nothing
+        else asks for it."""
+        views = self._heldout_views()
+        return [views[i] for i in self.heldout_indices(split)]
+
+    def _heldout_views(self) -> list[np.ndarray]:
         h = self.config.heldout
         center = np.array(self.config.scene_center, float)
         if h.count <= 0:

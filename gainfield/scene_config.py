@@ -60,7 +60,13 @@ class CameraConfig:
 
 @dataclasses.dataclass
 class HeldOutConfig:
-    """How the held-out evaluation views are made.
+    """How the held-out evaluation views are made, and how they are split.
+
+    The ``count`` views are split in two interleaved halves that cover the same region
+    alike: the odd-numbered views are the *validation* set (every benchmark, sweep and
+    tuned default reads these), the even-numbered ones the *test* set (read only by the
+    final evaluation of ``gainfield.evaluation``).  Both are fixed per scene: they do not
+    depend on the mission's seed.
 
     ``hemisphere``: ``count`` views evenly spread (Fibonacci lattice) over the upper
     hemisphere of ``radius`` around the scene centre, looking at it; elevations from
@@ -70,7 +76,7 @@ class HeldOutConfig:
     """
 
     kind: str = "hemisphere"
-    count: int = 200
+    count: int = 256               # 128 test views: s.e.m. of the PSNR <= 0.15 dB at a 1.6 dB spread
     radius: float = 3.0
     min_elevation_deg: float = 5.0
     clearance: float = 1.0
@@ -106,6 +112,8 @@ class SceneConfig:
     background_rgb: typing.List[float] = dataclasses.field(
         default_factory=lambda: [0.8, 0.9, 1.0])
     completion_threshold: float = 0.01   # metres, for the completion ratio
+    fine_voxel: float = 0.0              # fine-TSDF voxel (m) of the reference fusion and
+                                         # the volumetric baselines; 0: l_res / 10
     vehicle_clearance: float = 0.3       # collision radius of the vehicle (m)
 
     def fov_y(self) -> float:

@@ -69,7 +69,17 @@ def test_empty_reconstruction_gets_documented_worst_case(cabin):
         surface_metrics(np.zeros((3, 3)), np.zeros((0, 3)), 0.01)
 
 
-def test_ground_truth_mesh_against_scene_is_perfect(cabin):
-    r = mesh_metrics(cabin.ground_truth_mesh(), cabin, count=50_000, seed=0)
-    assert r.accuracy < 0.01 and r.completion < 0.01  # different samples of one surface
+def test_ground_truth_against_a_second_sample_reads_the_sampling_floor(cabin):
+    """Two independent uniform samples of one surface at density rho (points per m^2) are
+    apart by the mean nearest-neighbour distance of a planar Poisson process, 0.5 /
+    sqrt(rho): the ceiling of the protocol.  (Scoring a sample against itself, as this
+    test once did, reads 0 and cannot fail.)"""
+    from gainfield.metrics import SurfaceEvaluator
+
+    ev = SurfaceEvaluator(cabin, count=50_000, seed=0)
+    r = ev.ceiling()
+    expected = 0.5 / math.sqrt(ev.density)
+    assert r.accuracy == pytest.approx(expected, rel=0.15)
+    assert r.completion == pytest.approx(expected, rel=0.15)
+    assert 0.0 < r.completion_ratio < 0.6  # a 1 cm threshold at ~1.6 cm mean spacing
     assert r.as_dict()["accuracy_cm"] == pytest.approx(100 * r.accuracy)

@@ -4,6 +4,7 @@ import json
 import math
 
 import numpy as np
+import trimesh
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
@@ -31,10 +32,9 @@ def tiny_scenario(**kw) -> Scenario:
     s.planner.filter_rays = 32
     s.planner.mlp_epochs = 30
     s.planner.seed_views = 5
-    s.evaluation.heldout_views = 1
+    s.evaluation.test_views = 3
     s.evaluation.points = 5000
-    s.evaluation.per_step_views = 1
-    s.evaluation.per_step_points = 2000
+    s.evaluation.per_step_views = 2
     s.evaluation.mesh_resolution = 0.1
     s.evaluation.images_saved = 1
     for k, v in kw.items():
@@ -61,8 +61,22 @@ def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
     assert len(list((out / "keyframes").glob("rgb_*.png"))) == 7
     assert list((out / "heldout").glob("*.png"))
     ev = result["evaluation"]
-    for k in ("psnr", "ssim", "accuracy_cm", "completion_cm", "completion_ratio"):
-        assert k in ev
+    # the protocol: fixed test views (3 evenly spread here), finite figures with spread
+    assert ev["views_evaluated"] == 3 and ev["images"]["psnr"]["count"] == 3
+    assert 8.0 < ev["psnr"] < 40.0 and ev["psnr_std"] >= 0.0
+    assert 0.0 < ev["ssim"] <= 1.0 and math.isfinite(ev["depth_l1_cm"])
+    assert math.isfinite(ev["accuracy_cm"]) and math.isfinite(ev["completion_cm"])
+    assert 0.0 <= ev["completion_ratio"] <= ev["ceiling"]["completion_ratio"] + 0.05
+    assert ev["ceiling"]["accuracy_cm"] > 0.0 and 0.0 < ev["seen_fraction"] <= 1.0
+    assert "fine_tsdf" in ev and "error" not in ev["fine_tsdf"], ev.get("fine_tsdf")
+    assert ev["fine_tsdf"]["frames"] == 7 and math.isfinite(ev["fine_tsdf"]["accuracy_cm"])
+    mesh = trimesh.load(out / "mesh.ply")
+    assert len(mesh.faces) > 100 and np.all(np.isfinite(mesh.vertices))
+    assert (out / "fine_tsdf_mesh.ply").exists()
+    # the per-step curve ends with a point after the final training, on the same views
+    assert result["per_step_quality"][-1].get("after_final_training")
+    # the scenario recorded is what ran
+    assert m_planner_rays(out) == result["scenario"]["planner"]["uncertainty_rays"]
     # Clear of the surfaces along the whole flight, not only at waypoints.
     traj = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert np.min(cabin.distance_to_surface(traj[:, 1:])) > 0.3
@@ -81,6 +95,17 @@ def test_one_seed_gives_the_same_mission_twice(two_runs):
     for k in ("psnr", "ssim", "accuracy_cm", "completion_cm", "completion_ratio"):
         assert a["evaluation"][k] == b["evaluation"][k], k
     assert [s["goal"] for s in a["steps"]] == [s["goal"] for s in b["steps"]]
+
+
+def m_planner_rays(out) -> int:
+    """The planner's ray count as the stored scenario rebuilds it (what the mission ran)."""
+    from gainfield.diagrams.mission import build_mission
+    from gainfield.diagrams.evaluate import _scenario_of
+    from gainfield.diagrams.scenario import Scenario
+
+    s, dropped = _scenario_of(Scenario, json.loads((out / "metrics.json").read_text())["scenario"])
+    assert not dropped
+    return build_mission(s).planner.core.cfg.uncertainty_rays
 
 
 def _track(plan: Plan, t_end: float, limits=TrackerLimits()):

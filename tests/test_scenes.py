@@ -125,19 +125,19 @@ def test_cropped_mesh_stays_in_box(cabin):
 
 def test_heldout_views_of_childroom_are_in_free_space():
     scene = load_scene("childroom")
-    views = scene.heldout_views()
-    assert len(views) == 200
+    views = scene.heldout_views("all")
+    assert len(views) == 256
     p = np.array([X[:3, 3] for X in views])
     assert np.min(scene.distance_to_surface(p)) >= 1.0
     lo, hi = scene.flight_bounds()
     assert np.all(p >= lo) and np.all(p <= hi)
-    assert np.array_equal(p, np.array([X[:3, 3] for X in scene.heldout_views()]))
+    assert np.array_equal(p, np.array([X[:3, 3] for X in scene.heldout_views("all")]))
 
 
 def test_heldout_views_of_cabin_on_hemisphere_look_at_centre(cabin):
-    views = cabin.heldout_views()
+    views = cabin.heldout_views("all")
     c = np.array(cabin.config.scene_center)
-    assert len(views) == 200
+    assert len(views) == 256
     for X in views:
         assert np.linalg.norm(X[:3, 3] - c) == pytest.approx(3.0)
         assert X[2, 3] >= c[2]
@@ -149,10 +149,10 @@ def test_heldout_views_of_cabin_on_hemisphere_look_at_centre(cabin):
 
 def test_ground_truth_renderer_images_are_copies(cabin):
     r = GroundTruthRenderer(cabin, cabin.camera_model().scaled(0.2))
-    views = cabin.heldout_views()
+    views = cabin.heldout_views("validation")
     a, da = r.render(views[0])
     a0, da0 = a.copy(), da.copy()
-    r.render(views[100])
+    r.render(views[50])
     assert np.array_equal(a, a0) and np.array_equal(da, da0)
     rgb, depth = r.render_many(views[:3])
     assert rgb.shape == (3, 80, 80, 3) and depth.shape == (3, 80, 80)

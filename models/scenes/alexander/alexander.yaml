@@ -26,11 +26,12 @@ planning:
 view_budget: 28
 camera: {width: 400, height: 400, fov_y_deg: 67.38, depth_min: 0.5, depth_max: 100.0}
 depth_noise: velodyne_vlp16
-heldout: {kind: hemisphere, count: 200, radius: 40.0, min_elevation_deg: 5.0, seed: 0}
+heldout: {kind: hemisphere, count: 256, radius: 40.0, min_elevation_deg: 5.0, seed: 0}
 lights:
   - {direction: [-0.785, -0.453, -0.423], intensity: 0.6}
   - {direction: [0.785, -0.453, -0.423], intensity: 0.6}
   - {direction: [0.000, 0.906, -0.423], intensity: 0.6}
 background_rgb: [0.8, 0.9, 1.0]
 completion_threshold: 0.15
+fine_voxel: 0.2   # the paper's TSDF resolution for AEP / IPP (Sec. IV)
 vehicle_clearance: 1.0

@@ -1,0 +1,97 @@
+"""Re-score a stored mission with the current evaluation protocol.
+
+    gainfield evaluate runs/cabin-v6-seed0            # writes runs/cabin-v6-seed0/evaluation.json
+
+A mission folder holds everything its reconstruction needs: the scenario (in
+``metrics.json``), the keyframes and the trained NeRF (``nerf/``).  The coarse TSDF that
+guides the NeRF's samples at query time is rebuilt from the keyframes in capture order,
+which gives the map the mission ended with.  Nothing is trained: the figures are those of
+the stored model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+
+class EvaluateError(ValueError):
+    """A folder that does not hold a finished mission (the message says what is missing)."""
+
+
+def _known_fields(schema, data: dict, prefix: str = "") -> tuple[dict, list[str]]:
+    """The part of ``data`` that ``schema`` (a dataclass) has fields for, and the dotted
+    names of the rest (fields of older versions, e.g. a retired evaluation option)."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    kept, dropped = {}, []
+    for key, value in data.items():
+        if key not in fields:
+            dropped.append(prefix + key)
+            continue
+        sub = fields[key].type
+        sub = getattr(__import__(schema.__module__, fromlist=["_"]), sub, None) if isinstance(sub, str) else sub
+        if isinstance(value, dict) and dataclasses.is_dataclass(sub):
+            value, more = _known_fields(sub, value, prefix + key + ".")
+            dropped += more
+        kept[key] = value
+    return kept, dropped
+
+
+def _scenario_of(schema, data: dict):
+    import yaml
+    from pydrake.common.yaml import yaml_load_typed
+
+    kept, dropped = _known_fields(schema, data)
+    return yaml_load_typed(schema=schema, data=yaml.safe_dump(kept), defaults=schema()), dropped
+
+
+def rescore(run: str | Path, out: str | Path | None = None, test_views: int | None = None,
+            fine_tsdf: bool = True) -> dict:
+    from gainfield.diagrams.mission import make_volume_factory
+    from gainfield.diagrams.scenario import Scenario
+    from gainfield.evaluation import Evaluation, evaluate_reconstruction, evenly_spaced
+    from gainfield.keyframe import load_keyframes
+    from gainfield.nerf import Nerf, field_box
+    from gainfield.scene import load_scene
+
+    run = Path(run)
+    metrics = run / "metrics.json"
+    if not metrics.is_file():
+        raise EvaluateError(f"{run}: no metrics.json (not a mission folder)")
+    if not (run / "nerf" / "nerf.pt").is_file():
+        raise EvaluateError(f"{run}: no nerf/nerf.pt (the mission stopped before it trained a model)")
+    if not (run / "keyframes").is_dir():
+        raise EvaluateError(f"{run}: no keyframes/ folder")
+    stored = json.loads(metrics.read_text())
+    s, dropped = _scenario_of(Scenario, stored.get("scenario") or {})
+    if test_views is not None:
+        s.evaluation.test_views = test_views
+    scene = load_scene(s.scene, overrides=s.scene_overrides or None)
+    keyframes = load_keyframes(run / "keyframes")
+    if not keyframes:
+        raise EvaluateError(f"{run}/keyframes: no keyframes")
+    nerf = Nerf.load(run / "nerf", *field_box(scene))
+    volume = make_volume_factory(scene)()
+    for kf in keyframes:
+        volume.integrate(kf.depth, kf.camera(), kf.X_WC)
+    camera = keyframes[0].camera()
+    t = time.perf_counter()
+    ev = Evaluation(scene, camera, points=s.evaluation.points, subset=s.evaluation.test_views)
+    ground_truth_s = time.perf_counter() - t
+    subset_ids = ([ev.view_ids[k] for k in evenly_spaced(len(ev.view_ids), s.evaluation.per_step_views)]
+                  if s.evaluation.per_step_views and not s.evaluation.test_views else ())
+    out_dir = Path(out) if out else run
+    record = evaluate_reconstruction(ev, nerf, volume, keyframes,
+                                     s.evaluation.mesh_resolution or scene.config.planning.l_res / 5.0,
+                                     out=None, subset_ids=subset_ids, fine_tsdf=fine_tsdf)
+    record["wall_s"]["ground_truth_s"] = ground_truth_s
+    record["run"] = str(run)
+    record["stored_status"] = stored.get("status")
+    record["scenario_fields_ignored"] = dropped
+    record["protocol"] = {"test_views": len(ev.views), "points": s.evaluation.points,
+                          "scenario": dataclasses.asdict(s.evaluation)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "evaluation.json").write_text(json.dumps(record, indent=2, default=float))
+    return record

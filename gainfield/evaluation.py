@@ -1,0 +1,285 @@
+"""The evaluation protocol: the only reader of a scene's test views.
+
+What a mission reports, and how (every figure with its spread and its count):
+
+- **Views.**  A scene's held-out views are split once, independently of any mission seed,
+  into validation (odd indices: for every benchmark, sweep and tuned default) and test
+  (even indices: read here alone; ``tests/test_evaluation.py`` checks that no other module
+  asks for them).  The cabin's and alexander's 200 hemisphere views give 100 test views,
+  the childroom's 200 free-space views likewise.
+- **Images** at the test views, full resolution, rendered by the model under test beside
+  the ground truth: PSNR over the full image, SSIM (scikit-image), depth L1 over pixels
+  with a true return, each as mean, standard deviation, count and standard error of the
+  mean.  LPIPS is not reported: every packaged LPIPS loads its backbone's weights from a
+  model hub at first use, which this project's machines cannot reach.
+- **Surfaces** under the crop rule of :mod:`gainfield.metrics` (what is scored is cropped,
+  what it is scored against is not), at equal point density, beside the ceiling (the
+  ground truth scored against a second sample of itself).
+- **Seen fraction**: the share of the ground-truth surface in the evaluation box that at
+  least one keyframe observed (projects into it and agrees with its sensed depth).  A
+  surface no keyframe saw cannot be reconstructed by any model: that part of a
+  completion gap is the planner's.
+- **Uncertainty against error**: over the test views, the Spearman rank correlation
+  between a view's mean predicted colour variance and its actual squared colour error
+  (the planner's gain lives on the first predicting the second).
+- **Fine-TSDF reference** (:mod:`gainfield.fine_tsdf`): the same keyframes fused at the
+  scene's fine voxel, meshed, scored by the same surface protocol and rendered at the same
+  test views: what a classical fusion of the captured data gives.
+
+The per-step quality curve of a mission uses :class:`Evaluation` with a fixed, evenly
+spread subset of the test views (``subset``) and the same surface sampling, so its points
+are estimates of the final figures with a stated standard error.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from gainfield.metrics import SurfaceEvaluator, depth_l1, psnr, ssim
+
+TEST_SPLIT = "test"
+
+
+def summary(values) -> dict:
+    """Mean, standard deviation (ddof 1), count and standard error of finite values."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    n = len(v)
+    if n == 0:
+        return {"mean": float("nan"), "std": float("nan"), "count": 0, "sem": float("nan")}
+    std = float(v.std(ddof=1)) if n > 1 else 0.0
+    return {"mean": float(v.mean()), "std": std, "count": n,
+            "sem": std / math.sqrt(n) if n > 1 else float("nan"),
+            "min": float(v.min()), "max": float(v.max())}
+
+
+def evenly_spaced(n_total: int, k: int) -> list[int]:
+    """k positions spread evenly over range(n_total) (all of them when k >= n_total)."""
+    if k <= 0 or k >= n_total:
+        return list(range(n_total))
+    return sorted(set(np.linspace(0, n_total - 1, k).round().astype(int).tolist()))
+
+
+def seen_fraction(points: np.ndarray, keyframes, threshold: float) -> float:
+    """Share of ``points`` (on the true surface) that some keyframe observed: the point
+    projects inside the image in front of the camera, and the sensed depth at its pixel
+    agrees with its own depth within 2 x threshold + 2 pixel footprints."""
+    pts = np.asarray(points, float)
+    if len(pts) == 0:
+        return float("nan")
+    seen = np.zeros(len(pts), bool)
+    for kf in keyframes:
+        cam = kf.camera()
+        X = kf.X_WC
+        p_C = (pts - X[:3, 3]) @ X[:3, :3]
+        z = p_C[:, 2]
+        front = z > 1e-6
+        uv = np.full((len(pts), 2), -1.0)
+        uv[front] = cam.project(p_C[front])
+        u = np.round(uv[:, 0]).astype(int)
+        v = np.round(uv[:, 1]).astype(int)
+        ok = front & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height) & ~seen
+        if not ok.any():
+            continue
+        d = kf.depth[v[ok], u[ok]]
+        tol = 2.0 * threshold + 2.0 * z[ok] / cam.focal
+        hit = np.isfinite(d) & (d > 0) & (np.abs(d - z[ok]) <= tol)
+        idx = np.flatnonzero(ok)
+        seen[idx[hit]] = True
+    return float(seen.mean())
+
+
+def spearman(a, b) -> float:
+    from scipy.stats import spearmanr
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.ptp(a[ok]) == 0 or np.ptp(b[ok]) == 0:
+        return float("nan")
+    return float(spearmanr(a[ok], b[ok]).statistic)
+
+
+class Evaluation:
+    """The test-view ground truth of a scene (images rendered once) and its surface
+    evaluator; scores any model that renders views and any mesh.
+
+    ``subset``: use only that many evenly spread test views (the per-step curve).
+    ``pixels``: score that many seeded random pixels of each view (the same for every
+    view and every call) instead of the whole image: PSNR and depth L1 of those pixels
+    are unbiased estimates of the full images' (to within the log), SSIM is not computed.
+    """
+
+    def __init__(self, scene, camera, points: int = 300_000, subset: int = 0,
+                 surface: SurfaceEvaluator | None = None, pixels: int = 0):
+        from gainfield.rendering import GroundTruthRenderer
+
+        self.scene = scene
+        self.camera = camera
+        ids = scene.heldout_indices(TEST_SPLIT)
+        views = scene.heldout_views(TEST_SPLIT)
+        keep = evenly_spaced(len(views), subset)
+        self.view_ids = [ids[k] for k in keep]
+        self.views = [views[k] for k in keep]
+        renderer = GroundTruthRenderer(scene, camera)
+        self.truth = [renderer.render(X) for X in self.views]
+        self.pixels = None
+        if 0 < pixels < camera.width * camera.height:
+            rng = np.random.default_rng(0)
+            flat_ids = np.sort(rng.choice(camera.width * camera.height, pixels, replace=False))
+            self.pixels = (flat_ids % camera.width, flat_ids // camera.width)
+            v, u = self.pixels[1], self.pixels[0]
+            self.truth = [(rgb[v, u], depth[v, u]) for rgb, depth in self.truth]
+        self.surface = surface or SurfaceEvaluator(scene, count=points, seed=0)
+        self._ceiling = None
+
+    def ceiling(self) -> dict:
+        if self._ceiling is None:
+            self._ceiling = self.surface.ceiling().as_dict()
+        return self._ceiling
+
+    def images(self, render, save_dir: Path | None = None, images_saved: int = 0) -> dict:
+        """Scores ``render(X_WC, pixels) -> dict(rgb=uint8, depth[, variance])`` at the test
+        views (``pixels`` None: whole H x W images; else (u, v) arrays and flat outputs);
+        saves the first ``images_saved`` render-beside-truth PNGs."""
+        per_view = []
+        for j, (i, X, (rgb, depth)) in enumerate(zip(self.view_ids, self.views, self.truth)):
+            out = render(X, self.pixels)
+            err2 = np.mean((out["rgb"].astype(np.float64) - rgb.astype(np.float64)) ** 2) / 255.0**2
+            row = {"view": int(i), "psnr": psnr(out["rgb"], rgb),
+                   "ssim": ssim(out["rgb"], rgb) if self.pixels is None else float("nan"),
+                   "depth_l1_cm": 100.0 * depth_l1(out["depth"], depth) if np.isfinite(depth).any()
+                   and (depth > 0).any() else float("nan"),
+                   "mse": float(err2)}
+            if "variance" in out:
+                row["predicted_variance"] = float(np.mean(out["variance"]))
+            per_view.append(row)
+            if save_dir is not None and j < images_saved and self.pixels is None:
+                from PIL import Image
+
+                save_dir.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(np.concatenate([out["rgb"], rgb], axis=1)).save(
+                    save_dir / f"view_{i:03d}_render_vs_truth.png")
+        result = {k: summary([r[k] for r in per_view]) for k in ("psnr", "ssim", "depth_l1_cm")}
+        if per_view and "predicted_variance" in per_view[0]:
+            result["uncertainty_error_spearman"] = spearman(
+                [r["predicted_variance"] for r in per_view], [r["mse"] for r in per_view])
+        result["per_view"] = per_view
+        return result
+
+    def mesh(self, mesh) -> dict:
+        """Surface metrics of a mesh (cm), with its triangle count and area."""
+        n = int(len(getattr(mesh, "faces", [])))
+        d = self.surface.score(mesh).as_dict()
+        d.update({"triangles": n, "area_m2": float(mesh.area) if n else 0.0})
+        return d
+
+    def seen_fraction(self, keyframes) -> float:
+        return seen_fraction(self.surface.ground_truth_points, keyframes, self.surface.threshold)
+
+
+def flat(images: dict, surface: dict) -> dict:
+    """The headline figures as flat keys (psnr, ssim, accuracy_cm, ...) beside the full
+    records."""
+    return {"psnr": images["psnr"]["mean"], "psnr_std": images["psnr"]["std"],
+            "psnr_sem": images["psnr"]["sem"], "ssim": images["ssim"]["mean"],
+            "depth_l1_cm": images["depth_l1_cm"]["mean"], "views_evaluated": images["psnr"]["count"],
+            "accuracy_cm": surface["accuracy_cm"], "completion_cm": surface["completion_cm"],
+            "completion_ratio": surface["completion_ratio"], "threshold_cm": surface["threshold_cm"]}
+
+
+def evaluate_nerf(ev: Evaluation, nerf, volume, mesh_resolution: float, out: Path | None = None,
+                  images_saved: int = 0) -> tuple[dict, object]:
+    """Images and surface of the online NeRF (query-time depth guesses from the coarse
+    TSDF, as the planner sees it); returns (record, mesh)."""
+    from gainfield.tsdf import depth_image
+
+    cam = ev.camera
+
+    def render(X, pixels):
+        if pixels is None:
+            return nerf.render(cam, X, depth_guess=depth_image(volume, cam, X))
+        u, v = pixels
+        guess = volume.cast_rays(X, cam.pixel_rays(u.astype(float), v.astype(float))).depth
+        return nerf.render_pixels(cam, X, u, v, guess)
+
+    images = ev.images(render, save_dir=(out / "heldout") if out else None, images_saved=images_saved)
+    lo, hi = ev.surface.lo - ev.surface.margin, ev.surface.hi + ev.surface.margin
+    mesh = nerf.mesh(lo, hi, mesh_resolution)
+    surface = ev.mesh(mesh)
+    record = {**flat(images, surface), "images": images, "surface": surface,
+              "mesh_resolution_m": mesh_resolution}
+    if "uncertainty_error_spearman" in images:
+        record["uncertainty_error_spearman"] = images["uncertainty_error_spearman"]
+    return record, mesh
+
+
+def evaluate_fine_tsdf(ev: Evaluation, keyframes, voxel: float | None = None) -> tuple[dict, object]:
+    """The fine-TSDF reference of ``keyframes``: fused, meshed, scored; (record, mesh)."""
+    import time
+
+    from gainfield.fine_tsdf import MeshRenderer, default_fine_voxel, fuse_keyframes
+
+    voxel = voxel or default_fine_voxel(ev.scene)
+    t = time.perf_counter()
+    tsdf = fuse_keyframes(ev.scene, keyframes, voxel)
+    fuse_s = time.perf_counter() - t
+    mesh = tsdf.mesh()
+    renderer = MeshRenderer(mesh, ev.camera, ev.scene.config.background_rgb)
+    holes, covered = [], []
+
+    def render(X, pixels):
+        rgb, depth = renderer.render(X)
+        _, true_depth = ev.truth[len(holes)]
+        real = np.isfinite(true_depth) & (true_depth > 0)
+        hole = real & ~np.isfinite(depth)
+        holes.append(float(hole.sum() / max(1, real.sum())))
+        if (~hole).any():
+            covered.append(psnr(rgb[~hole], ev.truth[len(holes) - 1][0][~hole]))
+        return {"rgb": rgb, "depth": depth}
+
+    images = ev.images(render)
+    surface = ev.mesh(mesh)
+    record = {**flat(images, surface), "images": {k: v for k, v in images.items() if k != "per_view"},
+              "surface": surface, "voxel_m": voxel, "frames": tsdf.frames,
+              "fuse_ms_per_frame": 1000.0 * fuse_s / max(1, tsdf.frames),
+              "memory_mib": tsdf.memory_bytes() / 2**20,
+              "hole_fraction": summary(holes), "psnr_without_holes": summary(covered)}
+    return record, mesh
+
+
+def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_resolution: float,
+                            out: Path | None = None, images_saved: int = 0,
+                            subset_ids=(), fine_tsdf: bool = True) -> dict:
+    """The final evaluation of a mission's reconstruction: the NeRF at the test views and
+    its surface (``out/mesh.ply``), the ceiling, the seen fraction of ``keyframes`` and the
+    fine-TSDF reference of the same keyframes (``out/fine_tsdf_mesh.ply``), with the wall
+    time of each part."""
+    import time
+
+    t0 = time.perf_counter()
+    record, mesh = evaluate_nerf(ev, nerf, volume, mesh_resolution, out=out, images_saved=images_saved)
+    if out is not None and len(mesh.faces):
+        mesh.export(out / "mesh.ply")
+    wall = {"nerf_s": time.perf_counter() - t0}
+    t = time.perf_counter()
+    record["ceiling"] = ev.ceiling()
+    record["seen_fraction"] = ev.seen_fraction(keyframes)
+    wall["ceiling_and_seen_s"] = time.perf_counter() - t
+    if subset_ids:
+        sub = set(subset_ids)
+        vals = [r["psnr"] for r in record["images"]["per_view"] if r["view"] in sub]
+        record["psnr_per_step_subset"] = float(np.mean(vals)) if vals else float("nan")
+    if fine_tsdf and keyframes:
+        t = time.perf_counter()
+        try:
+            fine, fine_mesh = evaluate_fine_tsdf(ev, keyframes)
+            record["fine_tsdf"] = fine
+            if out is not None and len(fine_mesh.faces):
+                fine_mesh.export(out / "fine_tsdf_mesh.ply")
+        except Exception as e:  # noqa: BLE001 - the NeRF's figures stand without it
+            record["fine_tsdf"] = {"error": f"{type(e).__name__}: {e}"}
+        wall["fine_tsdf_s"] = time.perf_counter() - t
+    record["wall_s"] = wall
+    return record

@@ -1,0 +1,210 @@
+"""The evaluation protocol: metric definitions on shapes with known answers, the crop rule,
+the validation/test split, the seen fraction and the fine-TSDF reference."""
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from gainfield.camera import CameraModel
+from gainfield.evaluation import evenly_spaced, seen_fraction, summary
+from gainfield.keyframe import Keyframe
+from gainfield.metrics import SurfaceEvaluator, surface_metrics
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class _Config:
+    def __init__(self, threshold):
+        self.completion_threshold = threshold
+
+
+class StandInScene:
+    """The part of a Scene the surface protocol reads: a mesh and an evaluation box."""
+
+    def __init__(self, mesh, lo, hi, threshold=0.01):
+        self.name = "stand-in"
+        self._mesh = mesh
+        self._lo, self._hi = np.asarray(lo, float), np.asarray(hi, float)
+        self.config = _Config(threshold)
+        self._proximity = trimesh.proximity.ProximityQuery(mesh)
+
+    def evaluation_bounds(self):
+        return self._lo, self._hi
+
+    def ground_truth_mesh(self):
+        return self._mesh
+
+    def distance_to_surface(self, points):
+        return self._proximity.on_surface(np.atleast_2d(points))[1]
+
+
+def test_plane_with_a_floater_known_asymmetric_answer():
+    """Ground truth: a 1 cm grid of 100 x 100 points on [0, 0.99]^2 at z = 0.  The
+    reconstruction: its x < 0.5 half (5000 points) and 100 points 0.1 m above grid points
+    of that half.  By hand: accuracy = 100 * 0.1 / 5100; completion = (sum over the 50
+    missing columns of 0.01 k, k = 1..50) / 100 = 12.75 / 100 = 0.1275 m; C.R. at 1.1 cm =
+    (50 present columns + the column at 1 cm) / 100 = 0.51.  Swapping the two
+    nearest-neighbour directions swaps accuracy and completion; a C.R. over the
+    reconstructed points would read 5000 / 5100."""
+    g = np.arange(100) * 0.01
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    gt = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+    half = gt[gt[:, 0] < 0.5 - 1e-9]
+    floaters = half[::50][:100] + [0.0, 0.0, 0.1]
+    assert len(half) == 5000 and len(floaters) == 100
+    rec = np.concatenate([half, floaters])
+    m = surface_metrics(rec, gt, threshold=0.011)
+    assert m.accuracy == pytest.approx(100 * 0.1 / 5100, rel=1e-9)
+    assert m.completion == pytest.approx(0.1275, rel=1e-9)
+    assert m.completion_ratio == pytest.approx(0.51, abs=1e-12)
+    assert m.num_reconstructed == 5100 and m.num_ground_truth == 10000
+
+
+def test_sphere_against_shifted_sphere_known_answer():
+    """A sphere shifted by delta along x: a point with normal n lies delta |n_x| (first
+    order) from the other sphere, and n_x is uniform on [-1, 1] over a sphere
+    (Archimedes), so accuracy = completion = delta / 2 and the completion ratio at
+    threshold tau is tau / delta."""
+    r, delta = 0.5, 0.1
+    gt_mesh = trimesh.creation.icosphere(subdivisions=6, radius=r)
+    rec_mesh = gt_mesh.copy()
+    rec_mesh.apply_translation((delta, 0.0, 0.0))
+    scene = StandInScene(gt_mesh, [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], threshold=0.05)
+    ev = SurfaceEvaluator(scene, count=60_000, seed=0)
+    m = ev.score(rec_mesh)
+    # second-order terms (r - sqrt(r^2 - delta^2 ...)) and sampling add ~2 mm
+    assert m.accuracy == pytest.approx(delta / 2, abs=0.004)
+    assert m.completion == pytest.approx(delta / 2, abs=0.004)
+    assert m.completion_ratio == pytest.approx(0.05 / delta, abs=0.03)
+    ceiling = ev.ceiling()
+    assert ceiling.accuracy < 0.004 and ceiling.completion < 0.004
+    assert ceiling.completion_ratio > 0.99  # 5 cm threshold against ~3 mm spacing
+
+
+def test_crop_rule_scores_a_floor_against_the_whole_ground_truth():
+    """The evaluation box starts 2 cm above a ground plane.  A reconstructed floor 3 cm
+    above the ground lies in the box: it is 3 cm from the (uncropped) ground truth.
+    Cropping the ground truth as well would measure it to the wall, ~0.5 m on average."""
+    ground = trimesh.creation.box(extents=(4.0, 4.0, 1e-4))
+    wall = trimesh.creation.box(extents=(0.02, 2.0, 1.0))
+    wall.apply_translation((0.0, 0.0, 0.5))
+    gt = trimesh.util.concatenate([ground, wall])
+    scene = StandInScene(gt, [-1.0, -1.0, 0.02], [1.0, 1.0, 1.2], threshold=0.01)
+    ev = SurfaceEvaluator(scene, count=60_000, seed=0)
+    floor = trimesh.creation.box(extents=(2.0, 2.0, 1e-4))
+    floor.apply_translation((0.0, 0.0, 0.03))
+    rec = trimesh.util.concatenate([floor, wall])
+    m = ev.score(rec)
+    assert m.accuracy < 0.03, m  # the floor's 3 cm averaged with the exact wall
+    rec_floor_only = ev.sample(floor)
+    d = surface_metrics(rec_floor_only.points[rec_floor_only.inside], ev.gt.points, 0.01)
+    assert d.accuracy == pytest.approx(0.03, abs=0.002)
+    # and the ground truth itself reads as (nearly) perfect
+    assert ev.ceiling().accuracy < 0.005
+
+
+def test_far_floater_is_measured_to_the_exact_surface():
+    """A reconstructed point beyond the sampling margin is measured to the true mesh, not
+    to the nearest sample inside the grown box."""
+    plane = trimesh.creation.box(extents=(10.0, 10.0, 1e-4))
+    scene = StandInScene(plane, [-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])
+    ev = SurfaceEvaluator(scene, count=20_000, seed=0)
+    floater = trimesh.creation.box(extents=(0.1, 0.1, 1e-4))
+    floater.apply_translation((0.0, 0.0, 0.4))
+    m = ev.score(floater)
+    assert m.accuracy == pytest.approx(0.4, abs=0.01)
+
+
+def test_summary_and_evenly_spaced():
+    s = summary([1.0, 2.0, 3.0, float("inf")])
+    assert s["count"] == 3 and s["mean"] == 2.0 and s["std"] == 1.0
+    assert s["sem"] == pytest.approx(1 / math.sqrt(3))
+    assert evenly_spaced(100, 5) == [0, 25, 50, 74, 99]
+    assert evenly_spaced(3, 0) == [0, 1, 2]
+
+
+def test_seen_fraction_of_a_plane_under_a_downward_camera():
+    """A 90-degree camera 1 m above a plane sees a 2 x 2 m square of it: a quarter of a
+    4 x 4 m plane.  A keyframe whose depth says something 0.5 m in front blocks the view."""
+    cam = CameraModel(64, 64, math.pi / 2)
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.diag([1.0, -1.0, -1.0])  # +z forward = down
+    X_WC[2, 3] = 1.0
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.uniform(-2, 2, (40_000, 2)), np.zeros((40_000, 1))], axis=1)
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    kf = Keyframe(rgb, np.full((64, 64), 1.0, np.float32), X_WC, cam.K)
+    assert seen_fraction(pts, [kf], 0.01) == pytest.approx(0.25, abs=0.01)
+    blocked = Keyframe(rgb, np.full((64, 64), 0.5, np.float32), X_WC, cam.K)
+    assert seen_fraction(pts, [blocked], 0.01) == 0.0
+    assert seen_fraction(pts, [blocked, kf], 0.01) == pytest.approx(0.25, abs=0.01)
+
+
+def test_heldout_split_is_fixed_disjoint_and_covers_every_view(cabin):
+    val, test = cabin.heldout_indices("validation"), cabin.heldout_indices("test")
+    assert not set(val) & set(test)
+    assert sorted(val + test) == list(range(cabin.config.heldout.count))
+    assert len(test) == 128
+    a = np.array([X[:3, 3] for X in cabin.heldout_views("test")])
+    b = np.array([X[:3, 3] for X in cabin.heldout_views("validation")])
+    # interleaved halves of a Fibonacci lattice: alike in elevation
+    assert abs(a[:, 2].mean() - b[:, 2].mean()) < 0.05
+    with pytest.raises(ValueError, match="split"):
+        cabin.heldout_views("train")
+
+
+def test_only_the_evaluation_reads_the_test_views():
+    """Every benchmark, sweep and default is tuned on validation views: outside
+    gainfield/evaluation.py (and the Scene that defines the split) no code asks for the
+    test split, and no code outside the tests asks for 'all' views (which include it)."""
+    call = re.compile(r"heldout_(?:views|indices)\(\s*([^)]*)\)")
+    offenders = []
+    for folder in ("gainfield", "systems", "diagrams", "benchmarks", "notebooks", "models", "tests"):
+        for path in (ROOT / folder).rglob("*"):
+            if path.suffix not in (".py", ".ipynb") or path.name in (
+                    "evaluation.py", "scene.py", "test_evaluation.py"):  # the split's own code and test
+                continue
+            for arg in call.findall(path.read_text()):
+                arg = arg.strip().strip("\\").strip("'\"")
+                allowed = {"validation"} | ({"all"} if folder == "tests" else set())
+                if arg not in allowed:
+                    offenders.append(f"{path.relative_to(ROOT)}: heldout_...({arg})")
+    assert not offenders, offenders
+
+
+def test_fine_tsdf_of_rendered_views_matches_the_cabin(cabin):
+    """Four ground-truth RGB-D views fused at 2 cm: the fused surface lies within a voxel
+    of the truth where it exists, and its ray-cast render at a fused view matches that
+    view's depth and colour."""
+    from gainfield.camera import look_at, view_pose
+    from gainfield.fine_tsdf import MeshRenderer, fuse_keyframes
+    from gainfield.rendering import GroundTruthRenderer
+
+    cam = cabin.camera_model().scaled(0.3)
+    r = GroundTruthRenderer(cabin, cam)
+    c = np.array(cabin.config.scene_center)
+    kfs = []
+    for k in range(4):
+        a = k * math.pi / 2
+        p = c + np.array([4.0 * math.cos(a), 4.0 * math.sin(a), 1.0])
+        X = view_pose(p, *look_at(p, c))
+        rgb, depth = r.render(X)
+        kfs.append(Keyframe(rgb, depth, X, cam.K, float(k), k))
+    tsdf = fuse_keyframes(cabin, kfs, voxel=0.02)
+    mesh = tsdf.mesh()
+    assert len(mesh.faces) > 1000 and tsdf.memory_bytes() > 0
+    pts = mesh.sample(20_000, return_index=False)
+    lo, hi = cabin.evaluation_bounds()
+    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+    d = cabin.distance_to_surface(pts[inside][::10])
+    assert np.median(d) < 0.02 and np.mean(d) < 0.03  # one voxel (pixels here are ~4 cm wide)
+    rgb, depth = MeshRenderer(mesh, cam, cabin.config.background_rgb).render(kfs[0].X_WC)
+    both = np.isfinite(depth) & np.isfinite(kfs[0].depth) & (kfs[0].depth > 0)
+    assert both.mean() > 0.3
+    assert np.median(np.abs(depth[both] - kfs[0].depth[both])) < 0.02
+    err = np.abs(rgb[both].astype(float) - kfs[0].rgb[both].astype(float)).mean()
+    assert err < 20.0, err
