@@ -74,7 +74,8 @@ def _cmd_mission(args) -> int:
 def _cmd_evaluate(args) -> int:
     from gainfield.diagrams.evaluate import rescore
 
-    r = rescore(args.run, out=args.out, test_views=args.test_views, fine_tsdf=not args.no_fine_tsdf)
+    r = rescore(args.run, out=args.out, test_views=args.test_views, fine_tsdf=not args.no_fine_tsdf,
+                mesh_method=args.mesh_method)
     keys = ("psnr", "psnr_std", "views_evaluated", "ssim", "depth_l1_cm", "accuracy_cm",
             "completion_cm", "completion_ratio", "seen_fraction", "uncertainty_error_spearman")
     summary = {k: r.get(k) for k in keys}
@@ -168,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--test-views", type=int, default=None,
                           help="evaluate an evenly spread subset of this many test views (default: all)")
     evaluate.add_argument("--no-fine-tsdf", action="store_true", help="skip the fine-TSDF reference")
+    evaluate.add_argument("--mesh-method", default=None, choices=["fused_depth", "density"],
+                          help="how the NeRF's surface is extracted (default: the run's scenario's)")
     evaluate.set_defaults(func=_cmd_evaluate)
 
     scenes = sub.add_parser("scenes", help="list the shipped scenes")

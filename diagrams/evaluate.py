@@ -48,7 +48,7 @@ def _scenario_of(schema, data: dict):
 
 
 def rescore(run: str | Path, out: str | Path | None = None, test_views: int | None = None,
-            fine_tsdf: bool = True) -> dict:
+            fine_tsdf: bool = True, mesh_method: str | None = None) -> dict:
     from gainfield.diagrams.mission import make_volume_factory
     from gainfield.diagrams.scenario import Scenario
     from gainfield.evaluation import Evaluation, evaluate_reconstruction, evenly_spaced
@@ -68,6 +68,8 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
     s, dropped = _scenario_of(Scenario, stored.get("scenario") or {})
     if test_views is not None:
         s.evaluation.test_views = test_views
+    if mesh_method is not None:
+        s.evaluation.mesh_method = mesh_method
     scene = load_scene(s.scene, overrides=s.scene_overrides or None)
     keyframes = load_keyframes(run / "keyframes")
     if not keyframes:
@@ -83,7 +85,7 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
     subset_ids = ([ev.view_ids[k] for k in evenly_spaced(len(ev.view_ids), s.evaluation.per_step_views)]
                   if s.evaluation.per_step_views and not s.evaluation.test_views else ())
     out_dir = Path(out) if out else run
-    record = evaluate_reconstruction(ev, nerf, volume, keyframes,
+    record = evaluate_reconstruction(ev, nerf, volume, keyframes, s.evaluation.mesh_method,
                                      s.evaluation.mesh_resolution or scene.config.planning.l_res / 5.0,
                                      out=None, subset_ids=subset_ids, fine_tsdf=fine_tsdf)
     record["wall_s"]["ground_truth_s"] = ground_truth_s

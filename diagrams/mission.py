@@ -290,7 +290,8 @@ def _step_evaluation(m: Mission, step: int) -> dict:
 
     t = time.perf_counter()
     ev = _evaluation(m, subset=m.scenario.evaluation.per_step_views)
-    rec, _ = evaluate_nerf(ev, m.trainer.nerf, m.mapper.volume, _mesh_resolution(m))
+    rec, _ = evaluate_nerf(ev, m.trainer.nerf, m.mapper.volume, m.stack.log.keyframes,
+                           m.scenario.evaluation.mesh_method, _mesh_resolution(m))
     return {"step": step, "views": len(m.stack.log), "nerf_iterations": m.trainer.nerf.iteration,
             "psnr": rec["psnr"], "psnr_sem": rec["psnr_sem"], "ssim": rec["ssim"],
             "completion_ratio": rec["completion_ratio"], "accuracy_cm": rec["accuracy_cm"],
@@ -305,7 +306,8 @@ def _evaluate(m: Mission, out: Path) -> dict:
     s = m.scenario
     subset = _evaluation(m, subset=s.evaluation.per_step_views).view_ids if s.evaluation.per_step_views else ()
     return evaluate_reconstruction(_evaluation(m), m.trainer.nerf, m.mapper.volume, m.stack.log.keyframes,
-                                   _mesh_resolution(m), out=out, images_saved=s.evaluation.images_saved,
+                                   s.evaluation.mesh_method, _mesh_resolution(m), out=out,
+                                   images_saved=s.evaluation.images_saved,
                                    subset_ids=subset, fine_tsdf=s.evaluation.fine_tsdf)
 
 
@@ -333,7 +335,13 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
               "error": error, "scenario": dataclasses.asdict(s),
               "versions": _versions()}
     (out / "metrics.json").write_text(json.dumps(result, indent=2, default=float))
-    wall = {"flight_loop_s": flight_wall, "nerf_training_s": m.trainer.train_seconds}
+    # The flight loop's wall time includes the NeRF training and the per-step evaluation
+    # done during it (listed apart, not added again to the total).
+    in_flight = {"nerf_training_in_flight_s": m.trainer.train_seconds,
+                 "per_step_evaluation_in_flight_s": float(sum(p.get("wall_s", 0.0) for p in m.per_step)),
+                 "planning_in_flight_s": float(sum(r.timing["T_s"] + r.timing["T_SP"]
+                                                   for r in m.planner.results))}
+    wall = {"flight_loop_s": flight_wall}
     if m.trainer.nerf.keyframes and status not in ("error",):
         t = time.perf_counter()
         m.trainer.train_now(s.nerf.final_iterations)
@@ -347,8 +355,8 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
         except Exception as e:  # noqa: BLE001 - keep what was written
             result["evaluation_error"] = "".join(traceback.format_exception(e))
         wall["evaluation_s"] = time.perf_counter() - t
-    result["wall_time_s"] = wall
     result["wall_time_total_s"] = float(sum(wall.values()))
+    result["wall_time_s"] = {**wall, **in_flight}
     if m.trainer.nerf.keyframes:
         m.trainer.nerf.save(out / "nerf")
         import shutil

@@ -61,7 +61,8 @@ class EvaluationParams:
     are the scene's fixed test split, whatever the seed."""
 
     test_views: int = 0               # 0: all of the scene's test views; k: k evenly spread
-    mesh_resolution: float = 0.0      # metres; 0: the scene's l_res / 5
+    mesh_method: str = "fused_depth"  # NeRF surface: fused rendered depth, or "density" (iso-surface)
+    mesh_resolution: float = 0.0      # metres, for "density"; 0: the scene's l_res / 5
     points: int = 300_000             # ground-truth surface samples in the evaluation box
     per_step: bool = True             # the final protocol after planning steps ...
     per_step_every: int = 3           # ... every this many steps (and the last) ...
@@ -111,5 +112,8 @@ def validate(s: Scenario, source: str = "scenario") -> None:
         raise ConfigError(f"{source}: field 'image_scale' must be in (0, 1], got {s.image_scale}")
     if s.sim_time_limit <= 0:
         raise ConfigError(f"{source}: field 'sim_time_limit' must be positive")
+    if s.evaluation.mesh_method not in ("fused_depth", "density"):
+        raise ConfigError(f"{source}: field 'evaluation.mesh_method' must be fused_depth or density, "
+                          f"got '{s.evaluation.mesh_method}'")
     if s.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"{source}: field 'device' must be auto, cpu or cuda, got '{s.device}'")

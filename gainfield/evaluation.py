@@ -189,27 +189,73 @@ def flat(images: dict, surface: dict) -> dict:
             "completion_ratio": surface["completion_ratio"], "threshold_cm": surface["threshold_cm"]}
 
 
-def evaluate_nerf(ev: Evaluation, nerf, volume, mesh_resolution: float, out: Path | None = None,
+def nerf_depth_guess(volume, camera, X_WC):
+    """The coarse TSDF's ray cast as a lazy depth guess for :meth:`Nerf.render_pixels`
+    (asked only where the NeRF's own depth search found no surface)."""
+    def guess(u, v):
+        return volume.cast_rays(X_WC, camera.pixel_rays(u, v)).depth
+
+    return guess
+
+
+def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
+              resolution: float = 0.02, render_scale: float = 0.5):
+    """The NeRF's surface as a mesh.
+
+    ``fused_depth`` (default): the NeRF's own depth and colour rendered at the keyframes'
+    poses (at ``render_scale`` of their resolution) and fused into a fine TSDF at the
+    scene's fine voxel (as nerfstudio's ``ns-export tsdf`` does): the surface the field
+    renders, without the floaters an iso-surface keeps, and defined indoors, where the
+    density that renders the walls may never cross a fixed level.
+    ``density``: marching cubes of the density at the level ln 2 / ``resolution``, over the
+    evaluation box grown by the sampling margin.
+    """
+    from gainfield.metrics import evaluation_margin
+
+    lo, hi = scene.evaluation_bounds()
+    if method == "density":
+        margin = evaluation_margin(lo, hi)
+        return nerf.mesh(lo - margin, hi + margin, resolution)
+    if method != "fused_depth":
+        raise ValueError(f"nerf mesh method must be 'fused_depth' or 'density', got '{method}'")
+    from gainfield.fine_tsdf import default_fine_voxel, FineTsdf
+
+    margin = evaluation_margin(lo, hi)
+    tsdf = FineTsdf(lo, hi, default_fine_voxel(scene), depth_max=scene.config.camera.depth_max,
+                    margin=margin)
+    for kf in keyframes:
+        cam = kf.camera().scaled(render_scale)
+        out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC))
+        tsdf.integrate(out["rgb"], out["depth"], cam, kf.X_WC)
+    return tsdf.mesh()
+
+
+def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "fused_depth",
+                  mesh_resolution: float = 0.02, out: Path | None = None,
                   images_saved: int = 0) -> tuple[dict, object]:
     """Images and surface of the online NeRF (query-time depth guesses from the coarse
-    TSDF, as the planner sees it); returns (record, mesh)."""
-    from gainfield.tsdf import depth_image
+    TSDF where its own depth search fails, as the planner sees it); (record, mesh)."""
+    import time
 
     cam = ev.camera
 
     def render(X, pixels):
+        guess = nerf_depth_guess(volume, cam, X)
         if pixels is None:
-            return nerf.render(cam, X, depth_guess=depth_image(volume, cam, X))
-        u, v = pixels
-        guess = volume.cast_rays(X, cam.pixel_rays(u.astype(float), v.astype(float))).depth
-        return nerf.render_pixels(cam, X, u, v, guess)
+            return nerf.render(cam, X, depth_guess=guess)
+        return nerf.render_pixels(cam, X, pixels[0], pixels[1], guess)
 
+    t = time.perf_counter()
     images = ev.images(render, save_dir=(out / "heldout") if out else None, images_saved=images_saved)
-    lo, hi = ev.surface.lo - ev.surface.margin, ev.surface.hi + ev.surface.margin
-    mesh = nerf.mesh(lo, hi, mesh_resolution)
+    images_s = time.perf_counter() - t
+    t = time.perf_counter()
+    mesh = nerf_mesh(nerf, ev.scene, volume, keyframes, mesh_method, mesh_resolution)
+    mesh_s = time.perf_counter() - t
     surface = ev.mesh(mesh)
     record = {**flat(images, surface), "images": images, "surface": surface,
-              "mesh_resolution_m": mesh_resolution}
+              "mesh_method": mesh_method, "wall_images_s": images_s, "wall_mesh_s": mesh_s}
+    if mesh_method == "density":
+        record["mesh_resolution_m"] = mesh_resolution
     if "uncertainty_error_spearman" in images:
         record["uncertainty_error_spearman"] = images["uncertainty_error_spearman"]
     return record, mesh
@@ -249,9 +295,9 @@ def evaluate_fine_tsdf(ev: Evaluation, keyframes, voxel: float | None = None) ->
     return record, mesh
 
 
-def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_resolution: float,
-                            out: Path | None = None, images_saved: int = 0,
-                            subset_ids=(), fine_tsdf: bool = True) -> dict:
+def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "fused_depth",
+                            mesh_resolution: float = 0.02, out: Path | None = None,
+                            images_saved: int = 0, subset_ids=(), fine_tsdf: bool = True) -> dict:
     """The final evaluation of a mission's reconstruction: the NeRF at the test views and
     its surface (``out/mesh.ply``), the ceiling, the seen fraction of ``keyframes`` and the
     fine-TSDF reference of the same keyframes (``out/fine_tsdf_mesh.ply``), with the wall
@@ -259,7 +305,8 @@ def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_resolu
     import time
 
     t0 = time.perf_counter()
-    record, mesh = evaluate_nerf(ev, nerf, volume, mesh_resolution, out=out, images_saved=images_saved)
+    record, mesh = evaluate_nerf(ev, nerf, volume, keyframes, mesh_method, mesh_resolution, out=out,
+                                 images_saved=images_saved)
     if out is not None and len(mesh.faces):
         mesh.export(out / "mesh.ply")
     wall = {"nerf_s": time.perf_counter() - t0}

@@ -117,6 +117,14 @@ class FineTsdf:
             return trimesh.Trimesh()
         c = np.asarray(m.vertex_colors) if m.has_vertex_colors() else np.full((len(v), 3), 0.5)
         rgba = np.concatenate([np.clip(c * 255.0 + 0.5, 0, 255), np.full((len(v), 1), 255)], axis=1)
+        # Open3D's block hash map is filled by parallel threads, so the order of vertices and
+        # faces varies from run to run; a canonical order (sorted by position) makes the mesh,
+        # and the seeded surface samples drawn from it, repeat exactly.
+        order = np.lexsort(v.T[::-1])
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        v, rgba, f = v[order], rgba[order], rank[f]
+        f = f[np.lexsort(np.sort(f, axis=1).T[::-1])]
         return trimesh.Trimesh(v, f, vertex_colors=rgba.astype(np.uint8), process=False)
 
     def memory_bytes(self) -> int:

@@ -76,7 +76,7 @@ class HeldOutConfig:
     """
 
     kind: str = "hemisphere"
-    count: int = 256               # 128 test views: s.e.m. of the PSNR <= 0.15 dB at a 1.6 dB spread
+    count: int = 320               # 160 test views: s.e.m. of the PSNR ~0.14 dB at the 1.75 dB spread measured on the cabin
     radius: float = 3.0
     min_elevation_deg: float = 5.0
     clearance: float = 1.0

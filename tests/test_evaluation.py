@@ -148,7 +148,7 @@ def test_heldout_split_is_fixed_disjoint_and_covers_every_view(cabin):
     val, test = cabin.heldout_indices("validation"), cabin.heldout_indices("test")
     assert not set(val) & set(test)
     assert sorted(val + test) == list(range(cabin.config.heldout.count))
-    assert len(test) == 128
+    assert len(test) == 160
     a = np.array([X[:3, 3] for X in cabin.heldout_views("test")])
     b = np.array([X[:3, 3] for X in cabin.heldout_views("validation")])
     # interleaved halves of a Fibonacci lattice: alike in elevation
@@ -208,3 +208,31 @@ def test_fine_tsdf_of_rendered_views_matches_the_cabin(cabin):
     assert np.median(np.abs(depth[both] - kfs[0].depth[both])) < 0.02
     err = np.abs(rgb[both].astype(float) - kfs[0].rgb[both].astype(float)).mean()
     assert err < 20.0, err
+
+
+def test_nerf_mesh_by_fused_rendered_depth_follows_what_the_model_renders(cabin):
+    """A stand-in model that renders the ground truth: fusing its renders at the keyframe
+    poses (half resolution) gives the true surface within a fine voxel or two; a method
+    name that does not exist is refused."""
+    from gainfield.camera import look_at, view_pose
+    from gainfield.evaluation import nerf_mesh
+    from gainfield.rendering import GroundTruthRenderer
+
+    class TruthModel:
+        def render(self, camera, X, depth_guess=None):
+            rgb, depth = GroundTruthRenderer(cabin, camera).render(X)
+            return {"rgb": rgb, "depth": depth}
+
+    cam = cabin.camera_model().scaled(0.4)
+    c = np.array(cabin.config.scene_center)
+    kfs = []
+    for k in range(3):
+        p = c + np.array([4.0 * math.cos(2.1 * k), 4.0 * math.sin(2.1 * k), 1.2])
+        kfs.append(Keyframe(np.zeros((cam.height, cam.width, 3), np.uint8),
+                            np.ones((cam.height, cam.width), np.float32), view_pose(p, *look_at(p, c)), cam.K))
+    mesh = nerf_mesh(TruthModel(), cabin, volume=None, keyframes=kfs)
+    assert len(mesh.faces) > 1000
+    d = cabin.distance_to_surface(mesh.sample(5000))
+    assert np.median(d) < 0.02
+    with pytest.raises(ValueError, match="fused_depth"):
+        nerf_mesh(TruthModel(), cabin, None, kfs, method="marching")

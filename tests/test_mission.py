@@ -20,8 +20,9 @@ from gainfield.diagrams.scenario import Scenario, load_scenario
 
 
 def tiny_scenario(**kw) -> Scenario:
+    # device and threads pinned: the determinism test compares floats exactly
     s = Scenario(scene="cabin", variant="V6", seed=0, view_budget=7, image_scale=0.1,
-                 sim_time_limit=120.0)
+                 sim_time_limit=120.0, device="cpu", torch_threads=2)
     s.nerf.iterations = 4
     s.nerf.final_iterations = 20
     s.nerf.rays_per_step = 256
@@ -44,10 +45,16 @@ def tiny_scenario(**kw) -> Scenario:
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
+    import torch
+
+    threads = torch.get_num_threads()
     a = tmp_path_factory.mktemp("mission_a")
     b = tmp_path_factory.mktemp("mission_b")
-    return (run_mission(tiny_scenario(), a, progress=False), a,
-            run_mission(tiny_scenario(), b, progress=False), b)
+    try:
+        return (run_mission(tiny_scenario(), a, progress=False), a,
+                run_mission(tiny_scenario(), b, progress=False), b)
+    finally:
+        torch.set_num_threads(threads)  # the mission sets it; later tests must not inherit it
 
 
 def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
@@ -74,7 +81,11 @@ def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
     assert len(mesh.faces) > 100 and np.all(np.isfinite(mesh.vertices))
     assert (out / "fine_tsdf_mesh.ply").exists()
     # the per-step curve ends with a point after the final training, on the same views
-    assert result["per_step_quality"][-1].get("after_final_training")
+    last = result["per_step_quality"][-1]
+    assert last.get("after_final_training")
+    # same protocol: on the same views and model the curve's last point is the final figure
+    # (the tiny camera has fewer pixels than per_step_pixels, so both score whole images)
+    assert last["psnr"] == pytest.approx(ev["psnr_per_step_subset"], abs=1e-9)
     # the scenario recorded is what ran
     assert m_planner_rays(out) == result["scenario"]["planner"]["uncertainty_rays"]
     # Clear of the surfaces along the whole flight, not only at waypoints.

@@ -181,3 +181,46 @@ def test_trainer_system_ingests_keyframes_and_trains(box_scene):
     assert stats[0] == 1 and stats[1] == 5 and np.isfinite(stats[2])
     handle = trainer.GetOutputPort("nerf_field").Eval(ctx)
     assert handle.version == 5 and handle.obj is trainer.nerf
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_render_depth_search_on_the_density_grid_finds_a_known_slab(axis):
+    """A slab of high density 1 m along one axis from a camera looking along it: the
+    depth search on the density grid and the one by direct queries both find it, within
+    a grid voxel (an x/z swap in the grid's axis order would miss it on two axes)."""
+    def slab(x):
+        return torch.where((x[:, axis] - 1.0).abs() < 0.05, torch.full_like(x[:, 0], 200.0),
+                           torch.zeros_like(x[:, 0]))
+
+    depths = {}
+    for voxel in (0.0, 0.04):
+        nerf = Nerf(BOX_LO, BOX_HI, _cfg(occupancy_voxel=voxel, near=0.1, far=4.0))
+        nerf.field.density = slab
+        o = torch.zeros(16, 3)
+        o[:, axis] = -0.5
+        d = torch.zeros(16, 3)
+        d[:, axis] = 1.0
+        d[:, (axis + 1) % 3] = torch.linspace(-0.2, 0.2, 16)  # unit along the axis: depth is t
+        depths[voxel] = nerf._own_depth(o, d, torch.full((16,), float("inf")))
+    assert torch.all((depths[0.0] - 1.45).abs() < 0.1), depths[0.0]   # 48 queries: ~8 cm strata
+    assert torch.all((depths[0.04] - 1.45).abs() < 0.05), depths[0.04]
+    empty = Nerf(BOX_LO, BOX_HI, _cfg(occupancy_voxel=0.04))
+    empty.field.density = lambda x: torch.zeros_like(x[:, 0])
+    miss = empty._own_depth(o, d, torch.full((16,), 7.0))
+    assert torch.all(miss == 7.0), "no surface: the guess stands"
+
+
+def test_density_grid_is_rebuilt_when_the_model_changes(box_scene):
+    nerf, _ = _nerf_with(box_scene, _views(0.0, 0.5, 2), occupancy_voxel=0.1)
+    g0 = nerf.density_grid().clone()
+    assert nerf.density_grid() is nerf.density_grid()  # cached while unchanged
+    nerf.train(3)
+    g1 = nerf.density_grid()
+    assert g1.shape == g0.shape and not torch.equal(g0, g1)
+    lo, hi = nerf.field.lo, nerf.field.hi
+    node = lo + (hi - lo) * torch.tensor([0.5, 0.25, 0.75])
+    n = torch.tensor(g1.shape[2:][::-1])  # (Nx, Ny, Nz)
+    idx = torch.round((node - lo) / (hi - lo) * (n - 1)).long()
+    exact = lo + (hi - lo) * idx / (n - 1)
+    assert float(g1[0, 0, idx[2], idx[1], idx[0]]) == pytest.approx(
+        float(nerf.field.density(exact[None]).detach()[0]), rel=1e-4, abs=1e-5)

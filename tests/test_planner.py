@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -125,13 +124,14 @@ def test_sampled_locations_are_empty_and_within_radius():
     assert vol.free_at(locs, planner.cfg.inflation).all()
 
 
-def test_all_occupied_map_reports_no_candidate_views_quickly():
+def test_all_occupied_map_reports_no_candidate_views():
+    """No free voxel anywhere: the sampler widens to the whole volume, then gives up with
+    a status (it returns at all: no unbounded retry loop).  Its speed is a benchmark's."""
     vol = hand_map(lambda p: np.ones(len(p), bool))
     planner = _planner()
-    t = time.perf_counter()
     result = planner.plan_step(vol, _FakeNerf(), np.array([0.0, 0.0, 1.0]))
     assert result.status == "no candidate views"
-    assert time.perf_counter() - t < 5.0
+    assert result.n_query == 0 and len(result.views) == 0
     assert result.radius_used >= np.linalg.norm(planner.hi - planner.lo) - 1e-6  # widened to all
 
 

@@ -126,7 +126,7 @@ def test_cropped_mesh_stays_in_box(cabin):
 def test_heldout_views_of_childroom_are_in_free_space():
     scene = load_scene("childroom")
     views = scene.heldout_views("all")
-    assert len(views) == 256
+    assert len(views) == 320
     p = np.array([X[:3, 3] for X in views])
     assert np.min(scene.distance_to_surface(p)) >= 1.0
     lo, hi = scene.flight_bounds()
@@ -137,7 +137,7 @@ def test_heldout_views_of_childroom_are_in_free_space():
 def test_heldout_views_of_cabin_on_hemisphere_look_at_centre(cabin):
     views = cabin.heldout_views("all")
     c = np.array(cabin.config.scene_center)
-    assert len(views) == 256
+    assert len(views) == 320
     for X in views:
         assert np.linalg.norm(X[:3, 3] - c) == pytest.approx(3.0)
         assert X[2, 3] >= c[2]

@@ -26,7 +26,7 @@ planning:
 view_budget: 28
 camera: {width: 400, height: 400, fov_y_deg: 67.38, depth_min: 0.5, depth_max: 100.0}
 depth_noise: velodyne_vlp16
-heldout: {kind: hemisphere, count: 256, radius: 40.0, min_elevation_deg: 5.0, seed: 0}
+heldout: {kind: hemisphere, count: 320, radius: 40.0, min_elevation_deg: 5.0, seed: 0}
 lights:
   - {direction: [-0.785, -0.453, -0.423], intensity: 0.6}
   - {direction: [0.785, -0.453, -0.423], intensity: 0.6}

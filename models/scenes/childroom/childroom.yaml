@@ -27,7 +27,7 @@ planning:
 view_budget: 40
 camera: {width: 400, height: 400, fov_y_deg: 67.38, depth_min: 0.1, depth_max: 10.0}
 depth_noise: realsense_l515
-heldout: {kind: free_space, count: 256, clearance: 1.0, max_pitch_deg: 30.0, seed: 0}
+heldout: {kind: free_space, count: 320, clearance: 1.0, max_pitch_deg: 30.0, seed: 0}
 lights:
   - {direction: [-0.785, -0.453, -0.423], intensity: 0.6}
   - {direction: [0.785, -0.453, -0.423], intensity: 0.6}

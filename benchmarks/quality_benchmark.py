@@ -1,0 +1,114 @@
+"""Reconstruction quality of full missions over seeds, under the evaluation protocol.
+
+    python benchmarks/quality_benchmark.py [--scene cabin] [--method V6] [--seeds 0 1 2]
+                                           [--out runs/quality] [--table-only]
+
+Runs (or, when its folder already holds a finished, evaluated mission, re-reads) one
+full-size mission per seed, then prints per seed and as mean +- 95% interval (Student t
+over seeds): PSNR / SSIM / depth L1 on the scene's test views (each seed's own s.e.m.
+over views beside it), Accuracy / Completion / C.R., the seen fraction, the rank
+correlation of predicted uncertainty with error, the fine-TSDF reference of the same
+keyframes, the protocol's ceiling, the paper's figures and the issue's goals, and the wall
+time split into flight (of which NeRF training and planning), final training and
+evaluation.  Goals on 2 cores (cabin V6): PSNR >= 27 dB, SSIM >= 0.85, Acc <= 2 cm,
+Comp <= 1.5 cm, C.R. >= 0.6, whole mission <= 600 s.
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {"cabin": {"psnr": 28.47, "accuracy_cm": 1.04, "completion_cm": 1.01, "completion_ratio": 0.76},
+         "childroom": {"psnr": 28.28, "accuracy_cm": 5.44, "completion_cm": 3.52, "completion_ratio": 0.78},
+         "alexander": {"psnr": 24.42, "accuracy_cm": 17.70, "completion_cm": 12.40, "completion_ratio": 0.71}}
+GOALS = {"psnr": ">= 27", "ssim": ">= 0.85", "accuracy_cm": "<= 2", "completion_cm": "<= 1.5",
+         "completion_ratio": ">= 0.6", "wall_time_total_s": "<= 600"}
+ROWS = [("psnr", "PSNR dB"), ("ssim", "SSIM"), ("depth_l1_cm", "depth L1 cm"),
+        ("accuracy_cm", "Acc cm"), ("completion_cm", "Comp cm"), ("completion_ratio", "C.R."),
+        ("seen_fraction", "seen fraction"), ("uncertainty_error_spearman", "unc.-error rho")]
+
+
+def interval(values) -> tuple[float, float]:
+    """Mean and half-width of the 95% Student-t interval (nan with fewer than 2 values)."""
+    from scipy.stats import t
+
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    if len(v) == 1:
+        return float(v[0]), float("nan")
+    return float(v.mean()), float(t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+
+
+def finished(folder: Path) -> dict | None:
+    f = folder / "metrics.json"
+    if not f.is_file():
+        return None
+    r = json.loads(f.read_text())
+    return r if "evaluation" in r and r.get("status") != "running" else None
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scene", default="cabin")
+    parser.add_argument("--method", default="V6")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--out", default="runs/quality")
+    parser.add_argument("--table-only", action="store_true", help="aggregate what is there, run nothing")
+    args = parser.parse_args()
+    runs = []
+    for seed in args.seeds:
+        folder = Path(args.out) / f"{args.scene}-{args.method.lower()}-seed{seed}"
+        r = finished(folder)
+        if r is None and not args.table_only:
+            from gainfield.diagrams.mission import run_mission
+            from gainfield.diagrams.scenario import Scenario
+
+            r = run_mission(Scenario(scene=args.scene, variant=args.method, seed=seed), folder,
+                            progress=False)
+        if r is not None and "evaluation" in r:
+            runs.append((seed, r))
+    if not runs:
+        print("no finished runs")
+        return
+    paper = PAPER.get(args.scene, {})
+    print(f"{args.scene} {args.method}: {len(runs)} seeds ({', '.join(str(s) for s, _ in runs)}), "
+          f"{runs[0][1]['evaluation']['views_evaluated']} test views each")
+    head = f"{'figure':16s}" + "".join(f"{'seed ' + str(s):>16s}" for s, _ in runs)
+    print(head + f"{'mean +- 95% CI':>18s}{'fine TSDF':>11s}{'ceiling':>9s}{'paper':>8s}{'goal':>8s}")
+    for key, label in ROWS:
+        vals, cells = [], []
+        for _, r in runs:
+            ev = r["evaluation"]
+            x = ev.get(key, float("nan"))
+            vals.append(x)
+            sem = ev.get("images", {}).get(key, {}).get("sem") if key in ("psnr", "ssim", "depth_l1_cm") else None
+            cells.append(f"{x:9.3f}" + (f" +-{sem:4.2f}" if sem is not None and math.isfinite(sem) else " " * 7))
+        m, h = interval(vals)
+        fine = [r["evaluation"].get("fine_tsdf", {}).get(key) for _, r in runs]
+        fm, _ = interval([f for f in fine if f is not None])
+        ceil = [r["evaluation"].get("ceiling", {}).get(key) for _, r in runs]
+        cm, _ = interval([c for c in ceil if c is not None])
+        print(f"{label:16s}" + "".join(f"{c:>16s}" for c in cells) + f"{m:10.3f} +- {h:5.3f}"
+              + f"{fm:11.3f}" + f"{cm:9.3f}" + f"{paper.get(key, float('nan')):8.2f}"
+              + f"{GOALS.get(key, ''):>8s}")
+    print("\nwall time (s)")
+    keys = ["flight_loop_s", "nerf_training_in_flight_s", "planning_in_flight_s",
+            "per_step_evaluation_in_flight_s", "final_training_s", "evaluation_s"]
+    for k in keys:
+        vals = [r["wall_time_s"].get(k, float("nan")) for _, r in runs]
+        m, h = interval(vals)
+        print(f"  {k:34s}" + "".join(f"{v:9.1f}" for v in vals) + f"   mean {m:7.1f} +- {h:5.1f}")
+    vals = [r["wall_time_total_s"] for _, r in runs]
+    m, h = interval(vals)
+    print(f"  {'whole mission':34s}" + "".join(f"{v:9.1f}" for v in vals) + f"   mean {m:7.1f} +- {h:5.1f}"
+          f"   goal {GOALS['wall_time_total_s']}")
+    print(f"  views {[r['views_captured'] for _, r in runs]}, path m "
+          f"{[round(r['path_length_m'], 1) for _, r in runs]}, status {[r['status'] for _, r in runs]}")
+
+
+if __name__ == "__main__":
+    main()
