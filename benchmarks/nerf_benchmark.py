@@ -20,7 +20,7 @@ from gainfield.camera import look_at, view_pose
 from gainfield.evaluation import evenly_spaced
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import depth_l1, psnr
-from gainfield.nerf import Nerf, config_for_scene, field_box
+from gainfield.nerf import Nerf, NerfConfig, config_for_scene, field_box
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
 from gainfield.tsdf import TsdfVolume, depth_image
@@ -46,6 +46,13 @@ def main():
     parser.add_argument("--views", type=int, default=16, help="validation views evaluated")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoints", type=float, nargs="+", default=None,
+                        help="training seconds at which to evaluate (default 15 30 60 120 300 600 up to --budget)")
+    parser.add_argument("--iterations", type=int, nargs="+", default=None,
+                        help="evaluate after these iteration counts instead of wall-time checkpoints "
+                             "(a comparison of settings that does not depend on the machine's load)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="NerfConfig overrides, e.g. w_depth=5 resolutions=64,256")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     scene = load_scene("cabin")
@@ -62,17 +69,28 @@ def main():
     gts = [renderer.render(X) for X in views]
     guesses = [depth_image(vol, cam, X) for X in views]
 
-    nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed))
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        if key not in NerfConfig.__dataclass_fields__:
+            parser.error(f"--set: NerfConfig has no field '{key}'")
+        default = getattr(NerfConfig(), key)
+        overrides[key] = (tuple(type(default[0])(x) for x in value.split(",")) if isinstance(default, tuple)
+                          else type(default)(value))
+    nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed, **overrides))
+    if overrides:
+        print("overrides:", overrides)
     for kf in kfs:
         nerf.add_keyframe(kf)
     print(f"cabin, {len(kfs)} keyframes, {len(views)} validation views, torch threads {args.threads}")
     print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'+-sem':>6s} {'depth L1 cm':>11s} {'ms/step':>8s}")
-    checkpoints = [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
+    checkpoints = args.checkpoints or [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
     trained = 0.0
-    for c in checkpoints:
+    for c in (args.iterations or checkpoints):
         t0 = time.perf_counter()
         n0 = nerf.iteration
-        while trained + (time.perf_counter() - t0) < c:
+        while ((nerf.iteration < c and nerf.skipped_steps < c) if args.iterations
+               else (trained + (time.perf_counter() - t0) < c)):
             nerf.train_step()
         dt = time.perf_counter() - t0
         trained += dt
