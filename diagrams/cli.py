@@ -68,7 +68,9 @@ def _cmd_mission(args) -> int:
     print(json.dumps(summary, indent=2, default=float))
     if args.live:
         input("Meshcat stays open; press Enter to exit. ")
-    return 0 if result["status"] in ("view budget captured",) or result["status"].startswith("planner finished") else 1
+    ok = result["status"] == "view budget captured" or (result["status"].startswith("planner finished")
+                                                        and "stuck" not in result["status"])
+    return 0 if ok else 1
 
 
 def _cmd_evaluate(args) -> int:

@@ -45,7 +45,7 @@ import torch
 import torch.nn as nn
 
 from gainfield.camera import CameraModel, look_at, view_pose
-from gainfield.tsdf import TsdfVolume, ViewCostParams
+from gainfield.tsdf import EMPTY, OCCUPIED, TsdfVolume, ViewCostParams
 
 # Table I: the four switches.  ``filter`` is the paper's TSDF-based view sampling and
 # filtering as a whole: on, candidates are sampled uniformly in empty space and their
@@ -98,6 +98,7 @@ class PlannerConfig:
     lambda_gain: float = 0.5
     lambda_rank: float = 1.5
     goal_tolerance: float = 0.5
+    goal_attempts: int = 3           # goals tried in order of gain before settling for the nearest node
     inflation: float = 0.6
     l_view: float = 2.0
     max_expansions: int = 20000
@@ -250,7 +251,43 @@ class GainFieldPlanner:
         keep = (np.linalg.norm(pts - p_s, axis=1) <= radius) & np.all(pts >= self.lo, axis=1) \
             & np.all(pts <= self.hi, axis=1)
         pts = pts[keep]
-        return pts[vol.free_at(pts, self.cfg.inflation)] if len(pts) else pts
+        if not len(pts):
+            return pts
+        pts = pts[vol.free_at(pts, self.cfg.inflation)]
+        reach = self.reachable_mask(vol, p_s)
+        if reach is not None and len(pts):
+            idx, inside = vol.index_of(pts)
+            ok = np.zeros(len(pts), bool)
+            ok[inside] = reach[idx[inside, 0], idx[inside, 1], idx[inside, 2]]
+            pts = pts[ok]
+        return pts
+
+    def reachable_mask(self, vol: TsdfVolume, p_s: np.ndarray):
+        """Voxels of the inflated-free empty space connected (26-neighbours) to the vehicle:
+        where a goal can be reached.  A goal in another pocket of free space (behind a wall,
+        above a cupboard) cannot be, and sampling one cost the childroom 27 steps in place.
+        When the vehicle sits in inflated space (the map grew around it), the pocket of the
+        nearest free voxel within inflation + 2 voxels; None when there is none."""
+        from scipy import ndimage
+
+        free = ~vol.inflated(self.cfg.inflation) & (vol.states() == EMPTY)
+        labels, _ = ndimage.label(free, structure=np.ones((3, 3, 3), bool))
+        idx, inside = vol.index_of(np.asarray(p_s, float)[None])
+        if not inside[0]:
+            return None
+        i = idx[0]
+        label = labels[i[0], i[1], i[2]]
+        if label == 0:
+            r = int(math.ceil(self.cfg.inflation / vol.voxel_size)) + 2
+            lo_i = np.maximum(i - r, 0)
+            hi_i = np.minimum(i + r + 1, vol.dims)
+            window = labels[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
+            cand = np.argwhere(window > 0)
+            if not len(cand):
+                return None
+            nearest = cand[np.argmin(np.linalg.norm(cand + lo_i - i, axis=1))]
+            label = window[tuple(nearest)]
+        return labels == label
 
     def sample_locations(self, vol: TsdfVolume, p_s: np.ndarray):
         """(locations (N, 3), radius used); N = 0 when no empty space exists at all."""
@@ -378,23 +415,37 @@ class GainFieldPlanner:
             gain_fn = lambda pts: np.clip(self.point_gain_direct(vol, nerf, pts) / scale, 0.0, 1.0)  # noqa: E731
         T_train = time.perf_counter() - t1
 
-        goal = best[int(np.argmax(norm))]
         counter = _QueryCounter(gain_fn)
         t2 = time.perf_counter()
-        if cfg.planner == "astar":
-            path, reached, expansions = informative_astar(vol, p_s, goal.position, counter, cfg,
-                                                          self.lo, self.hi)
-        elif cfg.planner == "rrt":
-            path, reached, expansions = informative_rrt(vol, p_s, goal.position, counter, cfg,
-                                                        self.lo, self.hi, self.rng)
-        else:
+        if cfg.planner not in ("astar", "rrt"):
             raise ValueError(f"unknown planner '{cfg.planner}'; expected 'astar' or 'rrt'")
+        # The best view first; if no path reaches it, the next best ones (at most
+        # cfg.goal_attempts in all), so one unreachable goal cannot keep the vehicle in place.
+        expansions = 0
+        tried = None
+        for rank, k in enumerate(np.argsort(-norm, kind="stable")[:max(1, cfg.goal_attempts)]):
+            goal = best[int(k)]
+            if cfg.planner == "astar":
+                path, reached, n = informative_astar(vol, p_s, goal.position, counter, cfg,
+                                                     self.lo, self.hi)
+            else:
+                path, reached, n = informative_rrt(vol, p_s, goal.position, counter, cfg,
+                                                   self.lo, self.hi, self.rng)
+            expansions += n
+            if tried is None:
+                tried = (goal, path, reached)
+            if reached:
+                tried = (goal, path, reached)
+                break
+        goal, path, reached = tried
+        goal_rank = rank if reached else 0
         T_search = time.perf_counter() - t2
         T_query = counter.seconds
         T_planner = max(0.0, T_search - T_query)
 
         views = self.views_on_path(vol, nerf, path, goal, reached)
-        status = "ok" if reached else "goal unreachable: planned to the nearest reachable node"
+        status = ("ok" if goal_rank == 0 else f"ok: goal was the {goal_rank + 1}. best view (better ones unreachable)") \
+            if reached else "goal unreachable: planned to the nearest reachable node"
         timing = {"T_s": T_s, "T_train": T_train, "T_query": T_query, "T_planner": T_planner,
                   "T_SP": T_train + T_query + T_planner}
         return StepResult(status, path, views, locs, norm, best, goal, r2, timing,
@@ -441,6 +492,25 @@ class _QueryCounter:
 
 _NEIGHBOURS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
                         if (i, j, k) != (0, 0, 0)], float)
+
+
+def _clearance(vol: TsdfVolume, pts: np.ndarray) -> np.ndarray:
+    """Distance (m) from each point's voxel to the nearest occupied voxel (0 outside)."""
+    from scipy import ndimage
+
+    key = ("clearance", vol.version)
+    cache = getattr(vol, "_planner_clearance", None)
+    if cache is None or cache[0] != key:
+        occ = vol.states() == OCCUPIED
+        dist = (ndimage.distance_transform_edt(~occ, sampling=vol.voxel_size) if occ.any()
+                else np.full(occ.shape, np.inf))
+        cache = (key, dist)
+        vol._planner_clearance = cache
+    idx, inside = vol.index_of(np.atleast_2d(pts))
+    out = np.zeros(len(idx))
+    i = idx[inside]
+    out[inside] = cache[1][i[:, 0], i[:, 1], i[:, 2]]
+    return out
 
 
 def _in_bounds(pts, lo, hi):
@@ -499,9 +569,14 @@ def informative_astar(vol: TsdfVolume, p_s, p_g, gain, cfg: PlannerConfig, lo, h
         pts = np.array([pos(k) for k in nbr_keys])
         inside = _in_bounds(pts, lo, hi)
         free = np.zeros(len(pts), bool)
+        # A node inside inflated space (only the start and the escape path from it: the map
+        # can grow around the vehicle) may leave along edges through empty voxels alone.
+        radius = cfg.inflation if vol.free_at(p[None], cfg.inflation)[0] else 0.0
         if inside.any():
             free[inside] = vol.segments_free(np.repeat(p[None], inside.sum(), 0), pts[inside],
-                                             cfg.inflation)
+                                             radius)
+            if radius == 0.0:  # ... but only towards lower inflation, never deeper in
+                free[inside] &= _clearance(vol, pts[inside]) >= _clearance(vol, p[None])[0] - 1e-9
         if not free.any():
             continue
         cand = [k for k, f in zip(nbr_keys, free) if f]

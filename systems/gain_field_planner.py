@@ -9,7 +9,9 @@ At mission start it plans ``seed_views`` seed views near the start looking at th
 centre (the reference code uses 5); then, each time the tracker reports the previous plan
 done, one planning step from the vehicle's position: the path is shortened where a
 straight segment is free, its views become capture waypoints, and the plan is cut to the
-view budget left.  With the budget spent the plan is empty with status "done".  All
+view budget left.  With the budget spent the plan is empty with status "done"; after 3
+steps in a row that reached no goal and did not move, it is "done: stuck: ..." (the mission
+ends with that status rather than spend its budget in place).  All
 randomness comes from the planner's seeded generator.
 """
 
@@ -35,6 +37,7 @@ class _PlannerState:
     plan: Plan = dataclasses.field(default_factory=Plan)
     views_planned: int = 0
     steps: int = 0
+    stuck_steps: int = 0   # consecutive steps that reached no goal and moved < one lattice step
 
 
 def seed_views(p0: np.ndarray, center: np.ndarray, count: int, spread: float,
@@ -65,6 +68,7 @@ class GainFieldPlannerSystem(LeafSystem):
         self.seed_count = seed_count
         self.seed_spread = seed_spread
         self.indoor = indoor
+        self.stuck_limit = 3
         self.results: list[StepResult] = []
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_PlannerState()))
         self.state_input = self.DeclareVectorInputPort("state", 12)
@@ -142,8 +146,15 @@ class GainFieldPlannerSystem(LeafSystem):
         else:
             result = self.core.plan_step(vol, nerf, x[:3])
             self.results.append(result)
+            stuck = not result.reached_goal and result.path_length() < self.core.cfg.l_step
+            ps.stuck_steps = ps.stuck_steps + 1 if stuck else 0
             if not result.views:
                 ps.plan = Plan(new_id, [], f"done: {result.status}")
+            elif ps.stuck_steps >= self.stuck_limit:
+                # Never spend the view budget in place: after stuck_limit steps that reached
+                # no goal (each tried core.cfg.goal_attempts goals) and did not move, stop.
+                ps.plan = Plan(new_id, [], f"done: stuck: no reachable informative goal in "
+                                          f"{ps.stuck_steps} steps ({result.status})")
             else:
                 ps.plan = self._plan_from(vol, result, new_id, budget_left)
             ps.steps += 1

@@ -191,3 +191,88 @@ def test_switches_change_behaviour():
     assert rrt.reached_goal and rrt.expansions > 0
     smc = _planner(filter=False).plan_step(vol, _FakeNerf(), p_s)
     assert smc.status == "ok" and len(smc.samples) == 60
+
+
+def _solid_wall(p):
+    return np.abs(p[:, 1]) < 0.1  # a wall across the whole map at y = 0
+
+
+def test_candidate_locations_lie_in_the_vehicles_own_pocket_of_free_space():
+    """A closed wall splits the room: locations on the far side are free but unreachable,
+    and a goal there would leave the vehicle planning 'unreachable' in place."""
+    vol = hand_map(_solid_wall)
+    planner = GainFieldPlanner(cfg(n_loc=60, l_s=2.5), CameraModel(20, 20), LO, HI, np.zeros(3), 6.0)
+    p_s = np.array([0.0, -1.0, 1.0])
+    free = planner.free_locations(vol, p_s, 2.5)
+    assert len(free) > 100 and np.all(free[:, 1] < 0), "only the vehicle's side of the wall"
+    reach = planner.reachable_mask(vol, p_s)
+    far = vol.index_of(np.array([[0.0, 1.0, 1.0]]))[0][0]
+    assert not reach[tuple(far)]
+    # with a door the far side joins the pocket
+    door = hand_map(_wall_with_door)
+    assert np.any(planner.free_locations(door, p_s, 2.5)[:, 1] > 0)
+
+
+def test_astar_leaves_inflated_space_around_the_start():
+    """The map grew around the vehicle: its start lies within the inflation radius of a
+    wall.  A* leaves along edges that gain clearance, then plans as usual (before, it could
+    not expand the start at all)."""
+    vol = hand_map(_solid_wall)
+    c = cfg(lambda_gain=0.0, ip_cost=False, inflation=0.4)
+    p_s = np.array([0.0, -0.3, 1.0])        # 0.2 m from the wall's face: inside the 0.4 m ball
+    assert not vol.free_at(p_s[None], 0.4)[0]
+    p_g = np.array([1.5, -1.5, 1.2])
+    path, reached, _ = informative_astar(vol, p_s, p_g, lambda p: np.zeros(len(p)), c, LO, HI)
+    assert reached and np.linalg.norm(path[-1] - p_g) < 1e-9
+    assert np.all(np.abs(path[:, 1]) > 0.1), "never into the wall"
+    # an unreachable goal behind the wall is still reported as such
+    path, reached, _ = informative_astar(vol, p_s, np.array([0.0, 1.5, 1.0]),
+                                         lambda p: np.zeros(len(p)), c, LO, HI)
+    assert not reached
+
+
+def test_planner_system_stops_a_mission_that_cannot_move_instead_of_spending_its_budget():
+    """The planner system alone (FixValue in, Eval out): a core that reaches no goal and
+    plans a path of zero length ends the plan with 'done: stuck' after three such steps;
+    a step that moves resets the count."""
+    from pydrake.common.value import AbstractValue
+
+    from gainfield.plan import Handle
+    from gainfield.planner import StepResult, View
+    from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
+
+    class StuckCore:
+        cfg = cfg()
+        lo, hi, center = LO, HI, np.zeros(3)
+
+        def __init__(self):
+            self.moves = []
+
+        def plan_step(self, vol, nerf, p_s):
+            move = self.moves.pop(0) if self.moves else 0.0
+            path = np.array([p_s, p_s + [move, 0.0, 0.0]])
+            return StepResult("goal unreachable: planned to the nearest reachable node", path,
+                              [View(path[-1], 0.0, 0.0, 1.0)], reached_goal=False)
+
+    class Model:
+        keyframes = [object()]
+
+    core = StuckCore()
+    core.moves = [0.0, 0.0, 1.0]  # the third step moves 1 m: the count starts again
+    system = GainFieldPlannerSystem(core, view_budget=20, start_position=[0.0, -1.0, 1.0],
+                                    seed_count=1)
+    ctx = system.CreateDefaultContext()
+    system.state_input.FixValue(ctx, np.r_[0.0, -1.0, 1.0, np.zeros(9)])
+    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(hand_map(), 1)))
+    system.nerf_input.FixValue(ctx, AbstractValue.Make(Handle(Model(), 1)))
+    statuses = []
+    for _ in range(8):
+        plan = system.GetOutputPort("plan").Eval(ctx)
+        system.progress_input.FixValue(ctx, [float(plan.plan_id), 0.0, 1.0])  # previous plan flown
+        system.Replan(ctx, ctx.get_mutable_state())
+        statuses.append(system.GetOutputPort("plan").Eval(ctx).status)
+        if statuses[-1].startswith("done"):
+            break
+    assert statuses[0] == "seed views"
+    assert statuses[-1].startswith("done: stuck"), statuses
+    assert len(system.results) == 6  # 2 stuck, 1 move, then 3 stuck in a row
