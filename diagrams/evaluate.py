@@ -31,7 +31,6 @@ def _known_fields(schema, data: dict, prefix: str = "") -> tuple[dict, list[str]
             dropped.append(prefix + key)
             continue
         sub = fields[key].type
-        sub = getattr(__import__(schema.__module__, fromlist=["_"]), sub, None) if isinstance(sub, str) else sub
         if isinstance(value, dict) and dataclasses.is_dataclass(sub):
             value, more = _known_fields(sub, value, prefix + key + ".")
             dropped += more

@@ -197,3 +197,20 @@ def test_a_crashed_mission_keeps_what_it_captured(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved["status"] == "error" and (tmp_path / "trajectory.csv").exists()
     assert (tmp_path / "replay.html").exists()
+
+
+def test_evaluate_rescores_a_stored_mission_to_the_same_figures(two_runs, tmp_path):
+    """`gainfield evaluate` rebuilds the coarse map from the stored keyframes and loads the
+    stored NeRF: on the same protocol it reads what the mission reported; a folder that is no
+    mission is an error that says what is missing (rc 2)."""
+    from gainfield.diagrams.cli import main
+
+    result, out, _, _ = two_runs
+    assert main(["evaluate", str(out), "--out", str(tmp_path)]) == 0
+    again = json.loads((tmp_path / "evaluation.json").read_text())
+    ev = result["evaluation"]
+    for k in ("psnr", "ssim", "depth_l1_cm", "accuracy_cm", "completion_cm", "completion_ratio",
+              "seen_fraction"):
+        assert again[k] == pytest.approx(ev[k], rel=1e-6, abs=1e-9), k
+    assert again["views_evaluated"] == ev["views_evaluated"] and not again["scenario_fields_ignored"]
+    assert main(["evaluate", str(tmp_path)]) == 2
