@@ -270,8 +270,12 @@ class GainFieldPlanner:
         nearest free voxel within inflation + 2 voxels; None when there is none."""
         from scipy import ndimage
 
-        free = ~vol.inflated(self.cfg.inflation) & (vol.states() == EMPTY)
-        labels, _ = ndimage.label(free, structure=np.ones((3, 3, 3), bool))
+        # One labelling per map version (the widening loop asks again with the same map).
+        if getattr(self, "_labels", (None,))[0] != (id(vol), vol.version):
+            free = ~vol.inflated(self.cfg.inflation) & (vol.states() == EMPTY)
+            self._labels = ((id(vol), vol.version),
+                            ndimage.label(free, structure=np.ones((3, 3, 3), bool))[0])
+        labels = self._labels[1]
         idx, inside = vol.index_of(np.asarray(p_s, float)[None])
         if not inside[0]:
             return None
