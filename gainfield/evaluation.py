@@ -171,8 +171,15 @@ class Evaluation:
     def mesh(self, mesh) -> dict:
         """Surface metrics of a mesh (cm), with its triangle count and area."""
         n = int(len(getattr(mesh, "faces", [])))
-        d = self.surface.score(mesh).as_dict()
-        d.update({"triangles": n, "area_m2": float(mesh.area) if n else 0.0})
+        sample = self.surface.sample(mesh)
+        d = self.surface.score_sample(sample).as_dict()
+        d.update({"triangles": n, "area_m2": float(mesh.area) if n else 0.0,
+                  "area_in_box_m2": sample.area_in_box})
+        error = self.surface.coverage_error(sample)
+        if error is not None:
+            # An evaluation error, stated, not a number: no Acc / Comp / C.R. to average.
+            d.update({"error": error, "accuracy_cm": None, "completion_cm": None,
+                      "completion_ratio": None})
         return d
 
     def seen_fraction(self, keyframes) -> float:
@@ -186,7 +193,8 @@ def flat(images: dict, surface: dict) -> dict:
             "psnr_sem": images["psnr"]["sem"], "ssim": images["ssim"]["mean"],
             "depth_l1_cm": images["depth_l1_cm"]["mean"], "views_evaluated": images["psnr"]["count"],
             "accuracy_cm": surface["accuracy_cm"], "completion_cm": surface["completion_cm"],
-            "completion_ratio": surface["completion_ratio"], "threshold_cm": surface["threshold_cm"]}
+            "completion_ratio": surface["completion_ratio"], "threshold_cm": surface["threshold_cm"],
+            **({"surface_error": surface["error"]} if "error" in surface else {})}
 
 
 def nerf_depth_guess(volume, camera, X_WC):

@@ -206,6 +206,9 @@ def protocol_metrics(rec: SurfaceSample, gt: SurfaceSample, threshold: float,
                           float((d_comp < threshold).mean()), threshold, len(rec_in), len(gt_in))
 
 
+MIN_AREA_FRACTION = 0.05  # below this share of the ground truth's area a mesh is "near-empty"
+
+
 class SurfaceEvaluator:
     """The ground-truth side of the surface protocol for one scene, sampled once (seeded,
     independent of any mission): scores reconstructed meshes and states the ceiling."""
@@ -235,8 +238,23 @@ class SurfaceEvaluator:
 
     def score(self, mesh, seed: int = 1) -> SurfaceMetrics:
         """Acc / Comp / C.R. of a reconstructed mesh (sampled with ``seed``)."""
-        return protocol_metrics(self.sample(mesh, seed), self.gt, self.threshold,
+        return self.score_sample(self.sample(mesh, seed))
+
+    def score_sample(self, sample: SurfaceSample) -> SurfaceMetrics:
+        return protocol_metrics(sample, self.gt, self.threshold,
                                 exact_distance=self.scene.distance_to_surface, margin=self.margin)
+
+    def coverage_error(self, sample: SurfaceSample) -> str | None:
+        """Why a reconstruction's surface figures would mean nothing, or None: a mesh whose
+        area inside the box is under ``MIN_AREA_FRACTION`` of the ground truth's is empty or
+        near-empty (a failed extraction), and its Accuracy over a few triangles says
+        nothing of the reconstruction."""
+        ratio = sample.area_in_box / self.gt.area_in_box
+        if ratio >= MIN_AREA_FRACTION:
+            return None
+        return (f"empty or near-empty mesh: {sample.area_in_box:.3g} m^2 of surface inside the "
+                f"evaluation box, {100 * ratio:.1f}% of the ground truth's {self.gt.area_in_box:.3g} m^2 "
+                f"(at least {100 * MIN_AREA_FRACTION:.0f}% expected); no surface figures")
 
     def ceiling(self) -> SurfaceMetrics:
         """The ground truth scored as a reconstruction (a second, independent sample):

@@ -236,3 +236,34 @@ def test_nerf_mesh_by_fused_rendered_depth_follows_what_the_model_renders(cabin)
     assert np.median(d) < 0.02
     with pytest.raises(ValueError, match="fused_depth"):
         nerf_mesh(TruthModel(), cabin, None, kfs, method="marching")
+
+
+def test_a_near_empty_mesh_is_an_evaluation_error_not_a_number():
+    """A mesh with 2% of the ground truth's area in the box (a failed extraction, as the
+    childroom's density iso-surface once was: 0.02 m^2) gets no Accuracy / Completion /
+    C.R. but an error that says why; at 10% it is scored as usual."""
+    from gainfield.evaluation import Evaluation, flat
+
+    floor = trimesh.creation.box(extents=(2.0, 2.0, 0.01))
+    floor.apply_translation((0.0, 0.0, -0.005))  # top face: the plane z = 0, 4 m^2
+    scene = StandInScene(floor, [-1.0, -1.0, -0.1], [1.0, 1.0, 0.1], threshold=0.05)
+    ev = Evaluation.__new__(Evaluation)  # the surface side only: no test views to render
+    ev.surface = SurfaceEvaluator(scene, count=20_000, seed=0)
+
+    def patch(side):
+        m = trimesh.creation.box(extents=(side, side, 1e-3))
+        m.apply_translation((0.0, 0.0, -5e-4))
+        return m
+
+    tiny = ev.mesh(patch(0.3))              # 0.09 m^2 of 4: 2.2%
+    assert tiny["error"].startswith("empty or near-empty mesh") and "2.2%" in tiny["error"]
+    assert tiny["accuracy_cm"] is None and tiny["completion_ratio"] is None
+    images = {"psnr": {"mean": 20.0, "std": 1.0, "sem": 0.1, "count": 4}, "ssim": {"mean": 0.5},
+              "depth_l1_cm": {"mean": 3.0}}
+    assert flat(images, tiny)["surface_error"] == tiny["error"]
+    empty = ev.mesh(trimesh.Trimesh())
+    assert "error" in empty and empty["area_in_box_m2"] == 0.0
+    small = ev.mesh(patch(0.64))            # 0.41 m^2: 10%, scored
+    # C.R. at 5 cm: the patch and a 5 cm band around it, (0.41 + 2.56 x 0.05 + pi 0.05^2) / 4
+    assert "error" not in small and small["completion_ratio"] == pytest.approx(0.136, abs=0.015)
+    assert small["accuracy_cm"] < 1.0
