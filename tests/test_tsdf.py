@@ -158,6 +158,14 @@ def test_segment_through_wall_is_blocked_and_through_doorway_is_not(tmp_path):
 
 
 def test_ray_cast_depth_view_depth_and_view_cost(tmp_path):
+    """Ray casts refine hits to the TSDF's zero crossing: a wall 3 m away reads 3.000 m
+    (median; 2.947 with the refinement off, the first occupied voxel's centre), within 1 cm.
+    The view cost is the reference code's (ViewCostParams "reference"): a ray hitting a
+    surface observed N times at depth d scores 1 / (1 + 0.1 d N), a ray into unobserved
+    space with no surface 0.2 x its unobserved fraction.  So the filter prefers a view of a
+    surface seen once (here 0.59) to a view into unknown emptiness (0.2 exactly), and a
+    surface seen twice less than once.  The paper's commented-out formula (lambda_u = 2,
+    squared fraction, d^2) orders the two the other way: the unknown view scores 1."""
     scene = _wall_scene(tmp_path)
     vol = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=6.0)
     X = view_pose([0, -3, 1.5], math.pi / 2, 0.0)
@@ -165,20 +173,73 @@ def test_ray_cast_depth_view_depth_and_view_cost(tmp_path):
     rays = vol.view_rays(CAMERA, 500, seed=1)
     rc = vol.cast_rays(X, rays)
     assert rc.hit.mean() > 0.5
-    assert np.median(rc.depth[rc.hit]) == pytest.approx(3.0, abs=0.15)
-    assert vol.view_depth(X, rays) == pytest.approx(3.0, abs=0.2)
+    assert np.median(rc.depth[rc.hit]) == pytest.approx(3.0, abs=0.01)
+    assert vol.view_depth(X, rays) == pytest.approx(3.0, abs=0.03)  # rim rays pull the mean in
     seen, d_v = vol.view_cost(X, rays)
-    # A view of the unobserved back side scores higher than the view already taken.
-    X_back = view_pose([0, -4.5, 1.5], -math.pi / 2, 0.0)
-    unseen, _ = vol.view_cost(X_back, rays)
-    assert unseen != seen
+    hit = rc.hit.mean()
+    # hits: 1 / (1 + 0.1 x 3 m x 1 observation); misses (past the wall's edge) at most 0.2
+    assert hit / 1.3 - 0.01 <= seen <= hit / 1.3 + (1 - hit) * 0.2 + 0.01
+    X_back = view_pose([0, -4.5, 1.5], -math.pi / 2, 0.0)  # into the unobserved space behind
+    unseen, d_back = vol.view_cost(X_back, rays)
+    assert unseen == pytest.approx(0.2) and math.isnan(d_back)
+    assert seen > unseen
+    paper = ViewCostParams(kind="paper", lambda_u=2.0)
+    assert vol.view_cost(X_back, rays, paper)[0] == pytest.approx(1.0)
+    assert vol.view_cost(X_back, rays, paper)[0] > vol.view_cost(X, rays, paper)[0]
     fresh = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1)
-    all_unknown, _ = fresh.view_cost(X, rays, ViewCostParams(kind="paper", lambda_u=2.0))
+    all_unknown, _ = fresh.view_cost(X, rays, paper)
     assert all_unknown == pytest.approx(1.0)
     # A second observation of the same surface lowers the view's score (N_obs grows).
     _fuse(scene, vol, [X])
     again, _ = vol.view_cost(X, rays)
     assert again < seen
+    assert again == pytest.approx(seen - hit * (1 / 1.3 - 1 / 1.6), abs=0.01)
+
+
+def test_a_view_through_a_removed_post_carves_it_free(tmp_path):
+    """A post seen once, then views of the same place without it: each ray that passes
+    the post's voxel and returns from the wall 1.5 m behind carves it, averaging +1 with
+    confidence 0.3 into the frontal observation's weight 1, so after n views its TSDF is
+    0.3 n / (1 + 0.3 n) of the truncation: free after the first.  With carving off it
+    stays occupied; the wall, where the rays return, is never carved."""
+    wall = trimesh.creation.box(extents=(6.0, 0.2, 3.0))
+    wall.apply_translation((0.0, 0.1, 1.5))
+    post = trimesh.creation.box(extents=(0.3, 0.3, 0.3))
+    post.apply_translation((0.0, -1.5, 1.5))
+    with_post = _scene(tmp_path, trimesh.util.concatenate([wall, post]), "post")
+    without = _scene(tmp_path, wall, "nopost")
+    p_post, p_wall = np.array([[0.0, -1.62, 1.5]]), np.array([[0.6, 0.02, 1.5]])
+    for carve in (0.3, 0.0):
+        vol = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1, truncation=0.3, d_near=0.2, d_far=6.0,
+                         carve_confidence=carve)
+        _fuse(with_post, vol, [view_pose([0, -3, 1.5], math.pi / 2, 0.0)])
+        assert vol.state_at(p_post)[0] == OCCUPIED
+        i = tuple(vol.index_of(p_post)[0][0])
+        for n in range(1, 4):
+            _fuse(without, vol, [view_pose([0.05 * n, -3, 1.5], math.pi / 2, 0.0)])
+            expected = carve * n / (1 + carve * n)
+            assert float(vol.tsdf[i]) == pytest.approx(expected, abs=0.01), (carve, n)
+        assert vol.state_at(p_post)[0] == (EMPTY if carve else OCCUPIED)
+        assert vol.state_at(p_wall)[0] == OCCUPIED
+
+
+def test_mark_free_observes_a_ball_around_the_camera_but_never_a_surface():
+    vol = TsdfVolume([-1, -1, -1], [1, 1, 1], 0.1)
+    c = np.array([0.05, 0.05, 0.05])                # a voxel centre
+    surface = tuple(vol.index_of((c + [0.2, 0.0, 0.0])[None])[0][0])
+    vol.tsdf[surface], vol.weight[surface] = -0.5, 1.0
+    vol.mark_free(c, 0.3)
+    idx = np.argwhere(np.ones(tuple(vol.dims), bool))
+    d = np.linalg.norm(vol.centers(idx) - c, axis=1)
+    count = vol.count[tuple(idx.T)]
+    is_surface = np.all(idx == surface, axis=1)
+    assert np.all(count[(d < 0.3 - 1e-6) & ~is_surface] == 1)   # (the sphere's rim is
+    assert np.all(count[d > 0.3 + 1e-6] == 0)                   # float noise either way)
+    assert ((d < 0.3 - 1e-6) & ~is_surface).sum() == 92   # lattice points in a 3-voxel ball, less one
+    assert vol.count[surface] == 0                  # surface evidence is left as it was
+    vol.version += 1
+    assert vol.state_at(c[None])[0] == EMPTY and vol.state_at((c + [0.2, 0, 0])[None])[0] == OCCUPIED
+    assert vol.state_at((c + [0.0, 0.4, 0.0])[None])[0] == UNOBSERVED
 
 
 def test_fine_volume_memory_is_six_bytes_a_voxel():
