@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from gainfield.camera import CameraModel
+from gainfield.camera import CameraModel, view_pose
 from gainfield.planner import (VARIANTS, GainFieldPlanner, PlannerConfig, depth_weight,
                                fit_gain_field, informative_astar, informative_rrt)
 from gainfield.tsdf import TsdfVolume
@@ -158,39 +158,238 @@ def test_full_step_plans_towards_high_gain():
     assert r.goal.position[0] > 0.5, "the fake NeRF is most uncertain at large x"
     assert r.views and np.allclose(r.views[-1].position, r.goal.position)
     assert set(r.timing) == {"T_s", "T_train", "T_query", "T_planner", "T_SP"}
-    assert r.timing["T_SP"] == pytest.approx(r.timing["T_train"] + r.timing["T_query"] + r.timing["T_planner"])
     assert r.n_query > 0 and 0 <= r.sample_gains.min() and r.sample_gains.max() == 1.0
 
 
-def test_each_variant_switch_changes_only_its_field():
+# Table I of the paper: Filter, g_phi, IP, planner.
+TABLE_I = {"V1": (False, False, False, "rrt"), "V2": (False, False, True, "rrt"),
+           "V3": (False, False, True, "astar"), "V4": (False, True, True, "rrt"),
+           "V5": (False, True, True, "astar"), "V6": (True, True, True, "astar")}
+
+
+def test_each_variant_has_table_one_switches_and_nothing_else_changed():
     names = {f.name for f in dataclasses.fields(PlannerConfig)}
-    switches = {"filter", "gain_field", "ip_cost", "planner"}
+    switches = ("filter", "gain_field", "ip_cost", "planner")
     base = PlannerConfig()
-
-    def diff(a, b):
-        return {n for n in names if getattr(a, n) != getattr(b, n)}
-
-    v = {k: PlannerConfig.variant(k) for k in VARIANTS}
-    assert diff(v["V1"], v["V2"]) == {"ip_cost"}
-    assert diff(v["V2"], v["V3"]) == {"planner"}
-    assert diff(v["V2"], v["V4"]) == {"gain_field"}
-    assert diff(v["V3"], v["V5"]) == {"gain_field"}
-    assert diff(v["V5"], v["V6"]) == {"filter"}
-    assert all(diff(base, x) <= switches for x in v.values())
+    assert set(VARIANTS) == set(TABLE_I)
+    for name, row in TABLE_I.items():
+        c = PlannerConfig.variant(name)
+        assert tuple(getattr(c, k) for k in switches) == row, name
+        assert all(getattr(c, n) == getattr(base, n) for n in names - set(switches)), name
     with pytest.raises(ValueError, match="unknown variant 'V7'"):
         PlannerConfig.variant("V7")
 
 
+class _RecordingNerf(_FakeNerf):
+    """The fake field, recording every pose it scores and sleeping ``per_pose`` s for each."""
+
+    def __init__(self, per_pose=0.0):
+        self.per_pose = per_pose
+        self.poses = []
+        self.batches = []
+
+    def view_uncertainty(self, camera, poses, depth_guesses=None, num_rays=None):
+        import time
+
+        self.poses.extend(np.asarray(poses))
+        self.batches.append(len(poses))
+        time.sleep(self.per_pose * len(poses))
+        return super().view_uncertainty(camera, poses, depth_guesses, num_rays)
+
+
+def _on_lattice(path, origin, step):
+    k = (np.asarray(path) - origin) / step
+    return np.allclose(k, np.rint(k), atol=1e-9)
+
+
 def test_switches_change_behaviour():
+    """Each switch changes what the step does, not only a field: A* paths lie on the
+    l_step lattice from the start and RRT's do not; the filter scores exactly top_k TSDF-
+    best directions per location with the NeRF (off: one look-at view per SMC sample, over
+    smc_rounds + 1 rounds); g_phi answers the search's queries (direct: every query is
+    a NeRF view); without the IP cost the gain does not bend the path."""
     vol = hand_map()
     p_s = np.array([0.0, 0.0, 1.0])
-    direct = _planner(gain_field=False).plan_step(vol, _FakeNerf(), p_s)
-    fitted = _planner(gain_field=True).plan_step(vol, _FakeNerf(), p_s)
-    assert np.isnan(direct.fit_r2) and not np.isnan(fitted.fit_r2)
+    astar = _planner().plan_step(vol, _FakeNerf(), p_s)
     rrt = _planner(planner="rrt").plan_step(vol, _FakeNerf(), p_s)
-    assert rrt.reached_goal and rrt.expansions > 0
-    smc = _planner(filter=False).plan_step(vol, _FakeNerf(), p_s)
-    assert smc.status == "ok" and len(smc.samples) == 60
+    assert astar.reached_goal and rrt.reached_goal and rrt.expansions > 0
+    assert _on_lattice(astar.path[:-1], p_s, 0.2)
+    assert not _on_lattice(rrt.path[:-1], p_s, 0.2)
+
+    # filter on: the NeRF scores n_loc x top_k views at sampling, the top 3 by TSDF cost
+    nerf = _RecordingNerf()
+    planner = _planner()
+    p = planner.sample_locations(vol, p_s)[0][:4]
+    planner.best_directions(vol, nerf, p)
+    assert len(nerf.poses) == 4 * planner.cfg.top_k
+    dirs = planner.directions(p[0])
+    costs = [vol.view_cost(view_pose(p[0], y, pt), planner.filter_rays, planner.cfg.view_cost)[0]
+             for y, pt in dirs]
+    top = sorted(np.argsort(costs)[::-1][:planner.cfg.top_k])
+    expected = [view_pose(p[0], *dirs[k]) for k in top]
+    assert np.allclose(np.array(nerf.poses[:planner.cfg.top_k]), np.array(expected))
+    unfiltered = _RecordingNerf()
+    _planner(filter=False).best_directions(vol, unfiltered, p)
+    assert len(unfiltered.poses) == 4 * len(dirs)  # every direction goes to the NeRF
+    # filter off: SMC look-at views, n_loc per round, before the path's views
+    nerf = _RecordingNerf()
+    smc = _planner(filter=False, gain_field=True)
+    r = smc.plan_step(vol, nerf, p_s)
+    assert r.status == "ok" and len(r.samples) == 60
+    assert nerf.batches[:smc.cfg.smc_rounds + 1] == [60] * (smc.cfg.smc_rounds + 1)
+    with_filter = _RecordingNerf()
+    _planner(gain_field=True).plan_step(vol, with_filter, p_s)
+    assert with_filter.batches[0] == 60 * planner.cfg.top_k
+
+    # g_phi: the search's queries never reach the NeRF; direct: each one is a NeRF view
+    fitted_nerf, direct_nerf = _RecordingNerf(), _RecordingNerf()
+    fitted = _planner(gain_field=True).plan_step(vol, fitted_nerf, p_s)
+    direct = _planner(gain_field=False).plan_step(vol, direct_nerf, p_s)
+    assert np.isnan(direct.fit_r2) and not np.isnan(fitted.fit_r2)
+    assert fitted.n_query > 0 and direct.n_query > 0
+    sampled = 60 * 3  # n_loc x top_k scored at sampling
+    assert len(fitted_nerf.poses) <= sampled + 3 * len(fitted.views)
+    assert len(direct_nerf.poses) >= sampled + direct.n_query
+
+    # IP cost off: the gain corridor that bends an informative path is ignored
+    p0, p1 = np.array([-2.0, 0.0, 1.5]), np.array([2.0, 0.0, 1.5])
+    gain = lambda q: ((q[:, 1] > 0.15) & (q[:, 1] < 1.5)).astype(float)  # noqa: E731
+    plain, _, _ = informative_astar(vol, p0, p1, gain, cfg(lambda_gain=0.5, ip_cost=False), LO, HI)
+    assert np.max(np.abs(plain[:, 1])) < 1e-9
+
+
+def test_step_timing_attributes_the_work_it_measured():
+    """A field that sleeps 0.2 ms a view: the NeRF views scored while sampling are in T_s,
+    every query of the direct search (one NeRF view each) is in T_query, and T_SP (the
+    paper's planning time: g_phi's training, its queries and the search) holds them;
+    with g_phi the search's queries cost MLP time only."""
+    import time
+
+    vol = hand_map()
+    p_s = np.array([0.0, 0.0, 1.0])
+    per_pose = 2e-4
+    t = time.perf_counter()
+    direct = _planner(gain_field=False).plan_step(vol, _RecordingNerf(per_pose), p_s)
+    wall = time.perf_counter() - t
+    T = direct.timing
+    assert T["T_s"] >= per_pose * 60 * 3
+    assert T["T_query"] >= per_pose * direct.n_query
+    assert T["T_train"] < 0.05 and T["T_SP"] >= T["T_query"] + T["T_planner"]
+    assert T["T_s"] + T["T_SP"] <= wall
+    fitted = _planner(gain_field=True).plan_step(vol, _RecordingNerf(per_pose), p_s)
+    assert fitted.timing["T_query"] < per_pose * fitted.n_query
+    assert fitted.timing["T_train"] > 0 and fitted.timing["T_SP"] >= fitted.timing["T_train"]
+
+
+def _dijkstra(vol, p_s, p_g, c, lo, hi):
+    """Shortest path length over A*'s lattice and edge checks, by Dijkstra: the yardstick."""
+    import heapq
+
+    step = c.l_step
+    goal = tuple(int(a) for a in np.rint((p_g - p_s) / step))
+    dist, heap, done = {(0, 0, 0): 0.0}, [(0.0, (0, 0, 0))], set()
+    offsets = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)]
+    while heap:
+        d, key = heapq.heappop(heap)
+        if key in done:
+            continue
+        if key == goal:
+            return d
+        done.add(key)
+        p = p_s + step * np.array(key, float)
+        nbrs = [tuple(a + b for a, b in zip(key, o)) for o in offsets]
+        pts = p_s + step * np.array(nbrs, float)
+        ok = np.all((pts >= lo - 1e-9) & (pts <= hi + 1e-9), axis=1)
+        ok[ok] = vol.segments_free(np.repeat(p[None], ok.sum(), 0), pts[ok], c.inflation)
+        for n, q, f in zip(nbrs, pts, ok):
+            if f and n not in done:
+                nd = d + float(np.linalg.norm(q - p))
+                if nd < dist.get(n, math.inf):
+                    dist[n] = nd
+                    heapq.heappush(heap, (nd, n))
+    return math.inf
+
+
+# Six boxes (centre, half extents) where A* discovers some nodes first through a worse
+# parent (found by searching seeded random clutter): without re-parenting the path is
+# 0.166 m longer than Dijkstra's.
+CLUTTER = [([2.04, -2.46, 0.8], [0.34, 0.64, 0.65]), ([0.07, -2.39, 0.92], [0.74, 0.48, 0.66]),
+           ([2.03, -0.53, 1.86], [0.56, 0.47, 0.47]), ([-0.88, -1.11, 1.32], [0.36, 0.24, 0.78]),
+           ([0.36, -0.82, 1.47], [0.7, 0.3, 0.29]), ([-1.32, 1.8, 1.16], [0.76, 0.72, 0.43])]
+
+
+def _clutter(p):
+    return np.any([np.all(np.abs(p - np.array(c)) < h, axis=1) for c, h in CLUTTER], axis=0)
+
+
+@pytest.mark.parametrize("lambda_rank,bound,where", [(1.0, 1.0, "door"), (1.5, 1.5, "door"),
+                                                     (1.0, 1.0, "clutter")])
+def test_astar_against_dijkstra(lambda_rank, bound, where):
+    """A wall with a door (or a cluttered room), the goal on the lattice behind it: with
+    lambda_rank = 1 and no IP cost A* (admissible, consistent heuristic) finds Dijkstra's
+    length; with 1.5 (weighted A*) within 1.5 x.  Catches re-parenting and closed-set bugs
+    that empty-space tests cannot."""
+    if where == "door":
+        vol = hand_map(_wall_with_door)
+        p_s, p_g = np.array([-2.4, -2.0, 1.0]), np.array([-1.8, 1.6, 1.4])
+    else:
+        vol = hand_map(_clutter)
+        p_s, p_g = np.array([-2.4, -2.4, 1.0]), np.array([2.2, 2.2, 1.4])
+    c = cfg(lambda_gain=0.0, ip_cost=False, lambda_rank=lambda_rank, goal_tolerance=0.0)
+    path, reached, _ = informative_astar(vol, p_s, p_g, lambda p: np.zeros(len(p)), c, LO, HI)
+    assert reached and np.allclose(path[-2], p_g)  # the goal is a lattice node
+    L = float(np.sum(np.linalg.norm(np.diff(path[:-1], axis=0), axis=1)))
+    best = _dijkstra(vol, p_s, p_g, c, LO, HI)
+    straight = lattice_shortest(p_g - p_s, 0.2)
+    assert best > straight + 0.1, "obstacles force a detour (the test would be empty otherwise)"
+    if bound == 1.0:
+        assert L == pytest.approx(best, abs=1e-9)
+    else:
+        assert best - 1e-9 <= L <= bound * best
+
+
+def test_gain_is_uncertainty_times_the_depth_weight_of_the_mean_z_depth():
+    """A fake field with sigma^2 = 1 that records its depth guesses, a wall at y = 0 (face
+    at y = -0.1) and views facing it at known distances: each view's gain is exp(-alpha
+    |d_v - d_u|) (alpha = 2 / (d_max - d_min) = 1, d_u = 3.5) with d_v the mean *z-depth*
+    within one voxel (the range would read up to 20% more off-axis at 5 m); 1 inside
+    (d_min, d_max); a view facing away hits nothing and takes the far fallback d_far = 6;
+    the field receives the ray-cast z-depths as its guesses."""
+    from gainfield.planner import View
+
+    class UnitField(_FakeNerf):
+        def __init__(self):
+            self.guesses = None
+
+        def view_uncertainty(self, camera, poses, depth_guesses=None, num_rays=None):
+            self.guesses = depth_guesses
+            return np.ones(len(poses))
+
+    vol = TsdfVolume((-6, -7, 0), (6, 3, 3), 0.1, truncation=0.3, d_far=8.0)
+    vol.count[:] = 1
+    idx = np.argwhere(np.ones(tuple(vol.dims), bool))
+    occ = (np.abs(vol.centers(idx)[:, 1]) < 0.1).reshape(tuple(vol.dims))
+    vol.tsdf[occ], vol.weight[occ] = -1.0, 1.0
+    vol.version += 1
+    planner = GainFieldPlanner(cfg(d_min=2.5, d_max=4.5, uncertainty_rays=200),
+                               CameraModel(40, 40, math.radians(60)), (-6, -7, 0), (6, 3, 3),
+                               [0.0, 0.0, 1.5], 6.0)
+    field = UnitField()
+    distances = [1.03, 3.03, 5.03]   # camera to the face at y = -0.1 (off the voxel faces)
+    views = [View(np.array([0.0, -0.1 - d, 1.5]), math.pi / 2, 0.0) for d in distances]
+    views.append(View(np.array([0.0, -1.13, 1.5]), -math.pi / 2, 0.0))  # facing away
+    gains = planner.view_gains(vol, field, views)
+    for g, d in zip(gains[:3], distances):
+        inside = 2.5 < d < 4.5
+        lo_w, hi_w = (1.0, 1.0) if inside else (math.exp(-abs(d + 0.1 - 3.5)), math.exp(-abs(d - 0.1 - 3.5)))
+        assert min(lo_w, hi_w) - 1e-9 <= g <= max(lo_w, hi_w) + 1e-9, (d, g)
+    assert gains[3] == pytest.approx(math.exp(-abs(6.0 - 3.5)))
+    G = np.asarray(field.guesses)
+    assert G.shape == (4, 200)
+    for row, d in zip(G[:3], distances):
+        hits = np.isfinite(row)
+        assert hits.mean() > 0.4 and np.all(np.abs(row[hits] - d) <= 0.1 + 1e-9)  # (the wall is 3 m tall)
+    assert not np.isfinite(G[3]).any()
 
 
 def _solid_wall(p):
