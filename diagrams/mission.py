@@ -154,8 +154,7 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     simulator = Simulator(m.diagram)
     context = simulator.get_mutable_context()
     m.stack.plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(m.scene))
-    simulator.set_monitor(lambda ctx: EventStatus.ReachedTermination(m.monitor, "collision")
-                          if m.monitor.collided else EventStatus.Succeeded())
+    simulator.set_monitor(collision_monitor(m.monitor))
     meshcat.StartRecording(frames_per_second=10.0)
     wall0 = time.perf_counter()
     status = "running"
@@ -207,6 +206,17 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     if progress:
         print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
     return results
+
+
+def collision_monitor(monitor: MissionMonitor):
+    """The simulator monitor that ends the simulation at the first collision the
+    MissionMonitor records (AdvanceTo returns there; what was captured is kept)."""
+    def check(context):
+        if monitor.collided:
+            return EventStatus.ReachedTermination(monitor, "collision")
+        return EventStatus.Succeeded()
+
+    return check
 
 
 def _progress(enabled: bool, budget: int):

@@ -22,4 +22,9 @@ def test_notebook_executes_at_tiny_size(tmp_path, monkeypatch):
     client = NotebookClient(nb, timeout=600, kernel_name="python3",
                             resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
-    assert (tmp_path / "runs" / "notebook" / "metrics.json").exists()
+    import json
+
+    metrics = json.loads((tmp_path / "runs" / "notebook" / "metrics.json").read_text())
+    assert metrics["status"] == "view budget captured", (metrics["status"], metrics.get("error"))
+    assert metrics["views_captured"] == metrics["view_budget"] and "evaluation" in metrics
+    assert 5.0 < metrics["evaluation"]["psnr"] < 40.0

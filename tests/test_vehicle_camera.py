@@ -34,8 +34,24 @@ def test_hover_at_hover_thrust_stays_put():
     sim.AdvanceTo(5.0)
     x = plant.GetMyContextFromRoot(sim.get_context()).get_continuous_state_vector().CopyToVector()
     assert np.max(np.abs(x - x0)) < 1e-9
-    # And a 10% smaller thrust does not hover (the test can fail).
-    assert params.hover_thrust * 4 == pytest.approx(params.mass * 9.81)
+
+
+def test_ten_percent_less_thrust_falls_a_tenth_of_free_fall():
+    """At 0.9 x the hover thrust the net force is 0.1 m g down: after 1 s the vehicle has
+    dropped 0.5 x 0.981 x 1^2 = 0.49 m, level and without drift."""
+    params = QuadrotorParams()
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(make_quadrotor_plant(params))
+    thrust = builder.AddSystem(ConstantVectorSource(np.full(4, 0.9 * params.hover_thrust)))
+    builder.Connect(thrust.get_output_port(0), plant.get_input_port(0))
+    sim = Simulator(builder.Build())
+    x0 = hover_state([1.0, -2.0, 3.0], 0.7)
+    plant.GetMyMutableContextFromRoot(sim.get_mutable_context()).SetContinuousState(x0)
+    sim.AdvanceTo(1.0)
+    x = plant.GetMyContextFromRoot(sim.get_context()).get_continuous_state_vector().CopyToVector()
+    assert x0[2] - x[2] == pytest.approx(0.5 * 0.1 * 9.81, rel=1e-3)
+    assert x[8] == pytest.approx(-0.981, rel=1e-3)
+    assert np.allclose(x[[0, 1, 3, 4, 5]], x0[[0, 1, 3, 4, 5]], atol=1e-9)
 
 
 def _marker_scene(tmp_path, p_marker):

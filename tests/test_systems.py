@@ -1,0 +1,235 @@
+"""Single systems alone (FixValue in, Eval out): the planner system's seed views, budget
+and "done"; Capture's tolerances, yaw wrap and single capture; MissionMonitor ending a
+simulation at a collision; the tracker's view timeout."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+from gainfield.camera import CameraModel, look_at
+from gainfield.control import Waypoint
+from gainfield.plan import Handle, KeyframeLog, Plan
+from gainfield.planner import PlannerConfig, StepResult, View
+from gainfield.tsdf import TsdfVolume
+
+LO, HI = np.array([-3.0, -3.0, 0.0]), np.array([3.0, 3.0, 3.0])
+
+
+def _free_map():
+    vol = TsdfVolume(LO, HI, 0.1)
+    vol.count[:] = 1
+    vol.version += 1
+    return vol
+
+
+class _LineCore:
+    """A planner core whose every step plans ``n_views`` views 0.5 m apart along +x."""
+
+    def __init__(self, n_views):
+        self.cfg = PlannerConfig(l_step=0.2, inflation=0.2)
+        self.lo, self.hi, self.center = LO, HI, np.array([0.0, 0.0, 1.0])
+        self.n_views = n_views
+
+    def plan_step(self, vol, nerf, p_s):
+        pts = p_s + np.outer(0.5 * np.arange(self.n_views + 1), [1.0, 0.0, 0.0])
+        views = [View(p, 0.0, 0.0, 1.0) for p in pts[1:]]
+        return StepResult("ok", pts, views, goal=views[-1], reached_goal=True)
+
+
+def _planner_system(core, budget, seeds=5):
+    from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
+
+    class Model:
+        keyframes = [object()]
+
+    system = GainFieldPlannerSystem(core, view_budget=budget, start_position=[0.0, -2.0, 1.0],
+                                    seed_count=seeds)
+    ctx = system.CreateDefaultContext()
+    system.state_input.FixValue(ctx, np.r_[-2.0, -2.0, 1.0, np.zeros(9)])
+    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(_free_map(), 1)))
+    system.nerf_input.FixValue(ctx, AbstractValue.Make(Handle(Model(), 1)))
+    return system, ctx
+
+
+def _next_plan(system, ctx, flown=True):
+    """Reports the current plan flown (or not) and runs the planner's update once."""
+    plan = system.GetOutputPort("plan").Eval(ctx)
+    system.progress_input.FixValue(ctx, [float(plan.plan_id), 0.0, 1.0 if flown else 0.0])
+    system.Replan(ctx, ctx.get_mutable_state())
+    return system.GetOutputPort("plan").Eval(ctx)
+
+
+def test_planner_system_seeds_then_plans_within_the_budget_then_is_done():
+    core = _LineCore(n_views=6)
+    system, ctx = _planner_system(core, budget=9, seeds=5)
+    seeds = _next_plan(system, ctx)
+    assert seeds.plan_id == 1 and seeds.status == "seed views" and seeds.num_views == 5
+    for w in seeds.waypoints:   # each seed view looks at the scene centre
+        assert (w.yaw, w.pitch) == pytest.approx(look_at(w.position, core.center))
+    # on the arc through the start around the centre, 0.5 m apart, the middle one at the start
+    xy = np.array([w.position[:2] for w in seeds.waypoints])
+    r = np.linalg.norm(np.array([-2.0, -2.0]) - core.center[:2])
+    assert np.allclose(np.linalg.norm(xy - core.center[:2], axis=1), r)
+    assert np.allclose(np.linalg.norm(np.diff(xy, axis=0), axis=1), 0.5, atol=0.01)
+    assert np.allclose(xy[2], [-2.0, -2.0])
+    same = _next_plan(system, ctx, flown=False)
+    assert same.plan_id == 1, "no new plan before the tracker reports the current one done"
+    step = _next_plan(system, ctx)
+    # 6 views planned, 4 left in the budget: the plan is cut after the 4th view
+    assert step.plan_id == 2 and step.num_views == 4
+    assert step.waypoints[-1].view and np.allclose(step.waypoints[-1].position, [0.0, -2.0, 1.0])
+    done = _next_plan(system, ctx)
+    assert done.plan_id == 3 and done.status == "done" and not done.waypoints
+    assert len(system.results) == 1, "no planning step once the budget is spent"
+    assert _next_plan(system, ctx).plan_id == 3, "done stays done"
+
+
+def test_planner_system_waits_for_a_model_with_keyframes():
+    from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
+
+    class Empty:
+        keyframes = []
+
+    system = GainFieldPlannerSystem(_LineCore(2), view_budget=9, start_position=[0, 0, 1], seed_count=1)
+    ctx = system.CreateDefaultContext()
+    system.state_input.FixValue(ctx, np.r_[0.0, 0.0, 1.0, np.zeros(9)])
+    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(_free_map(), 1)))
+    system.nerf_input.FixValue(ctx, AbstractValue.Make(Handle(Empty(), 1)))
+    assert _next_plan(system, ctx).status == "seed views"
+    assert _next_plan(system, ctx).plan_id == 1 and not system.results
+
+
+CAM = CameraModel(8, 6, math.radians(60))
+
+
+def _capture(tol=None):
+    from gainfield.systems.capture import Capture, CaptureTolerance
+
+    cap = Capture(CAM, tol or CaptureTolerance(position=0.1, yaw_deg=3.0, speed=0.1))
+    sim = Simulator(cap)
+    ctx = sim.get_mutable_context()
+    color = ImageRgba8U(CAM.width, CAM.height)
+    color.mutable_data[:] = 7
+    depth = ImageDepth32F(CAM.width, CAM.height)
+    depth.mutable_data[:] = 2.5
+    fixed = (cap.color_input.FixValue(ctx, color), cap.depth_input.FixValue(ctx, depth))
+    cap.pose_input.FixValue(ctx, RigidTransform([1.0, 2.0, 3.0]))
+    return cap, sim, ctx, fixed
+
+
+def _hold(cap, sim, ctx, view, position, yaw, speed=0.0, seconds=0.3):
+    state = np.zeros(12)
+    state[:3], state[5], state[6] = position, yaw, speed
+    cap.state_input.FixValue(ctx, state)
+    cap.view_input.FixValue(ctx, view)
+    sim.AdvanceTo(ctx.get_time() + seconds)
+    return len(cap.log)
+
+
+def test_capture_takes_one_keyframe_per_view_within_tolerance():
+    cap, sim, ctx, fixed = _capture()
+    sim.Initialize()
+    view = np.array([0.0, 1.0, 2.0, 3.0, 0.5, 0.0])   # number 0 at (1, 2, 3), yaw 0.5
+    p = np.array([1.0, 2.0, 3.0])
+    assert _hold(cap, sim, ctx, view, p + [0.15, 0, 0], 0.5) == 0, "15 cm off"
+    assert _hold(cap, sim, ctx, view, p, 0.5 + math.radians(4.0)) == 0, "4 degrees off"
+    assert _hold(cap, sim, ctx, view, p, 0.5, speed=0.2) == 0, "moving at 0.2 m/s"
+    assert _hold(cap, sim, ctx, np.r_[-1.0, view[1:]], p, 0.5) == 0, "no view held"
+    assert _hold(cap, sim, ctx, view, p + [0.05, 0, 0], 0.5 + math.radians(2.0), speed=0.05) == 1
+    assert _hold(cap, sim, ctx, view, p, 0.5, seconds=1.0) == 1, "the same view is captured once"
+    kf = cap.log.keyframes[0]
+    assert kf.rgb.shape == (CAM.height, CAM.width, 3) and np.all(kf.rgb == 7)
+    assert np.allclose(kf.X_WC[:3, 3], [1.0, 2.0, 3.0]) and np.all(kf.depth == 2.5)
+    # the next render overwrites the image in place (as the sensor's output cache does) ...
+    fixed[0].GetMutableData().get_mutable_value().mutable_data[:] = 99
+    fixed[1].GetMutableData().get_mutable_value().mutable_data[:] = 9.0
+    assert np.all(cap.log.keyframes[0].rgb == 7), "... the keyframe kept its own copy"
+    assert np.all(cap.log.keyframes[0].depth == 2.5)
+    assert _hold(cap, sim, ctx, np.r_[1.0, view[1:]], p, 0.5) == 2, "the next view number"
+    assert cap.GetOutputPort("capture_count").Eval(ctx)[0] == 2
+
+
+def test_capture_tolerance_wraps_yaw_at_pi():
+    cap, sim, ctx, _ = _capture()
+    sim.Initialize()
+    p = np.array([0.0, 0.0, 1.0])
+    view = np.array([0.0, *p, -math.pi + 0.01, 0.0])
+    assert _hold(cap, sim, ctx, view, p, math.pi - 0.01) == 1   # 1.1 degrees apart, not 359
+
+
+def test_mission_monitor_ends_the_simulation_at_a_collision():
+    """The vehicle drifts towards a wall at x = 1 at 1 m/s from x = 0 (a stand-in plant:
+    its state is x = t); with a 0.3 m collision radius the monitor records a collision at
+    t ~ 0.7 s and the mission's simulator monitor ends AdvanceTo there, not at 5 s."""
+    from pydrake.systems.primitives import Integrator
+
+    from gainfield.diagrams.mission import collision_monitor
+    from gainfield.systems.mission_monitor import MissionMonitor
+
+    builder = DiagramBuilder()
+    speed = builder.AddSystem(ConstantVectorSource(np.r_[1.0, np.zeros(11)]))
+    plant = builder.AddSystem(Integrator(12))
+    builder.Connect(speed.get_output_port(0), plant.get_input_port(0))
+    monitor = builder.AddSystem(MissionMonitor(lambda p: 1.0 - p[:, 0], collision_radius=0.3,
+                                               period=0.05))
+    builder.Connect(plant.get_output_port(0), monitor.state_input)
+    sim = Simulator(builder.Build())
+    sim.set_monitor(collision_monitor(monitor))
+    sim.Initialize()
+    status = sim.AdvanceTo(5.0)
+    t = sim.get_context().get_time()
+    assert monitor.collided and t < 1.0
+    assert monitor.collision["time"] == pytest.approx(0.75, abs=0.051)
+    assert monitor.collision["clearance"] < 0.3
+    assert monitor.min_clearance == pytest.approx(monitor.collision["clearance"])
+    assert "collision" in status.FormatMessage()
+
+
+def _tracker(view_timeout, captures):
+    from gainfield.systems.trajectory_tracker import TrajectoryTracker
+
+    log = KeyframeLog()
+    p0 = np.array([0.0, 0.0, 1.0])
+    tracker = TrajectoryTracker(p0, 0.0, view_timeout=view_timeout, log=log)
+    sim = Simulator(tracker)
+    ctx = sim.get_mutable_context()
+    tracker.state_input.FixValue(ctx, np.r_[p0, np.zeros(9)])
+    plan = Plan(1, [Waypoint(p0, 0.0, 0.0, view=True), Waypoint(p0 + [0.0, 0.0, 0.01], 0.0, 0.0, view=True)])
+    tracker.plan_input.FixValue(ctx, AbstractValue.Make(plan))
+    tracker.capture_input.FixValue(ctx, [0.0])
+    sim.Initialize()
+    progress = tracker.GetOutputPort("plan_progress")
+    trace = []
+    for k in range(int(2.5 * view_timeout / 0.1)):
+        sim.AdvanceTo(0.1 * (k + 1))
+        if captures:  # a capture arrives 0.2 s into each hold
+            view = tracker.GetOutputPort("active_view").Eval(ctx)
+            if view[0] >= 0 and len(trace) and trace[-1][1][0] == view[0]:
+                tracker.capture_input.FixValue(ctx, [view[0] + 1.0])
+        trace.append((ctx.get_time(), tracker.GetOutputPort("active_view").Eval(ctx).copy(),
+                      progress.Eval(ctx).copy()))
+    return log, trace
+
+
+def test_tracker_records_a_view_missed_after_its_timeout_and_moves_on():
+    log, trace = _tracker(view_timeout=1.0, captures=False)
+    assert log.missed == [(1, 0), (1, 1)]
+    done_at = next(t for t, _, prog in trace if prog[2] > 0.5)
+    # two 1 s timeouts plus two short legs (the tracker's minimum leg time)
+    assert 2.0 <= done_at <= 3.0, "each view waited its 1 s timeout, no longer"
+    held = [v[0] for t, v, _ in trace if 0.4 < t < 0.9]   # after the first short leg
+    assert held and all(h == 0.0 for h in held), "the first view is held while waiting"
+    assert trace[-1][2][1] == 2  # both views done (missed)
+
+
+def test_tracker_with_captures_misses_nothing():
+    log, trace = _tracker(view_timeout=1.0, captures=True)
+    assert log.missed == []
+    assert trace[-1][2][2] > 0.5 and trace[-1][2][1] == 2
