@@ -68,6 +68,9 @@ def _cmd_mission(args) -> int:
     print(json.dumps(summary, indent=2, default=float))
     if args.live:
         input("Meshcat stays open; press Enter to exit. ")
+    if result.get("interrupted"):
+        print(f"gainfield: interrupted; results written so far are kept in {out}", file=sys.stderr)
+        return 130
     ok = result["status"] == "view budget captured" or (result["status"].startswith("planner finished")
                                                         and "stuck" not in result["status"])
     return 0 if ok else 1

@@ -352,19 +352,27 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
                  "planning_in_flight_s": float(sum(r.timing["T_s"] + r.timing["T_SP"]
                                                    for r in m.planner.results))}
     wall = {"flight_loop_s": flight_wall}
-    if m.trainer.nerf.keyframes and status not in ("error",):
-        t = time.perf_counter()
-        m.trainer.train_now(s.nerf.final_iterations)
-        wall["final_training_s"] = time.perf_counter() - t
+    # An interrupted mission (Ctrl-C) stops here: what it captured is written, and the
+    # stored run can be trained on and scored later (``gainfield evaluate``).  A second
+    # Ctrl-C during the final training or evaluation keeps everything written so far.
+    result["interrupted"] = status == "interrupted"
+    if m.trainer.nerf.keyframes and status not in ("error", "interrupted"):
         t = time.perf_counter()
         try:
-            if s.evaluation.per_step:
-                m.per_step.append({**_step_evaluation(m, len(m.planner.results)),
-                                   "after_final_training": True})
-            result["evaluation"] = _evaluate(m, out)
-        except Exception as e:  # noqa: BLE001 - keep what was written
-            result["evaluation_error"] = "".join(traceback.format_exception(e))
-        wall["evaluation_s"] = time.perf_counter() - t
+            m.trainer.train_now(s.nerf.final_iterations)
+            wall["final_training_s"] = time.perf_counter() - t
+            t = time.perf_counter()
+            try:
+                if s.evaluation.per_step:
+                    m.per_step.append({**_step_evaluation(m, len(m.planner.results)),
+                                       "after_final_training": True})
+                result["evaluation"] = _evaluate(m, out)
+            except Exception as e:  # noqa: BLE001 - keep what was written
+                result["evaluation_error"] = "".join(traceback.format_exception(e))
+            wall["evaluation_s"] = time.perf_counter() - t
+        except KeyboardInterrupt:
+            result["interrupted"] = True
+            result["evaluation_error"] = "interrupted (Ctrl-C) during the final training or evaluation"
     result["wall_time_total_s"] = float(sum(wall.values()))
     result["wall_time_s"] = {**wall, **in_flight}
     if m.trainer.nerf.keyframes:

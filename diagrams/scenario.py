@@ -100,20 +100,87 @@ def load_scenario(filename=None, defaults: Scenario | None = None) -> Scenario:
     return load_typed(Scenario, filename, defaults=base)
 
 
+# Field rules beyond their types (which load_scenario checks): (dotted field, test,
+# what is expected, a value that breaks it: the tests set each in turn).
+def _positive(x):
+    return x > 0
+
+
+def _non_negative(x):
+    return x >= 0
+
+
+RULES = [
+    ("view_budget", _non_negative, ">= 0 (0: the scene's)", -1),
+    ("image_scale", lambda x: 0 < x <= 1, "in (0, 1]", 1.5),
+    ("sim_time_limit", _positive, "> 0 simulated seconds", 0.0),
+    ("torch_threads", _non_negative, ">= 0 (0: all cores)", -2),
+    ("device", lambda x: x in ("auto", "cpu", "cuda"), "auto, cpu or cuda", "gpu"),
+    ("tracker.max_speed", _positive, "> 0 m/s", 0.0),
+    ("tracker.max_acceleration", _positive, "> 0 m/s^2", -1.0),
+    ("tracker.max_yaw_rate", _positive, "> 0 rad/s", 0.0),
+    ("tracker.hold_time", _non_negative, ">= 0 s", -0.5),
+    ("tracker.view_timeout", _positive, "> 0 s", 0.0),
+    ("capture.position", _positive, "> 0 m", 0.0),
+    ("capture.yaw_deg", _positive, "> 0 degrees", -3.0),
+    ("capture.speed", _positive, "> 0 m/s", 0.0),
+    ("nerf.period", _positive, "> 0 simulated seconds", 0.0),
+    ("nerf.iterations", _non_negative, ">= 0", -1),
+    ("nerf.final_iterations", _non_negative, ">= 0", -5),
+    ("nerf.rays_per_step", _positive, "> 0", 0),
+    ("nerf.resolutions", lambda x: len(x) > 0 and all(r > 0 for r in x), "a non-empty list of positive ints", []),
+    ("nerf.channels", _positive, "> 0", 0),
+    ("nerf.uncertainty_rays", _positive, "> 0", 0),
+    ("planner.n_loc", _positive, "> 0 candidate locations", 0),
+    ("planner.top_k", _positive, "> 0", 0),
+    ("planner.filter_rays", _positive, "> 0", 0),
+    ("planner.uncertainty_rays", _positive, "> 0", -4),
+    ("planner.mlp_width", _positive, "> 0", 0),
+    ("planner.mlp_layers", _positive, "> 0", 0),
+    ("planner.mlp_epochs", _non_negative, ">= 0", -1),
+    ("planner.lambda_gain", lambda x: 0 <= x <= 1, "in [0, 1] (the IP cost's gain weight)", 1.5),
+    ("planner.lambda_rank", lambda x: x >= 1, ">= 1 (the A* heuristic's weight)", 0.5),
+    ("planner.seed_views", _non_negative, ">= 0", -1),
+    ("planner.max_expansions", _positive, "> 0", 0),
+    ("evaluation.test_views", _non_negative, ">= 0 (0: all)", -1),
+    ("evaluation.mesh_method", lambda x: x in ("fused_depth", "density"), "fused_depth or density", "marching"),
+    ("evaluation.mesh_resolution", _non_negative, ">= 0 m (0: the scene's l_res / 5)", -0.01),
+    ("evaluation.points", _positive, "> 0", 0),
+    ("evaluation.per_step_every", _positive, ">= 1 step", 0),
+    ("evaluation.per_step_views", _non_negative, ">= 0", -1),
+    ("evaluation.per_step_pixels", _non_negative, ">= 0 (0: all)", -1),
+    ("evaluation.images_saved", _non_negative, ">= 0", -1),
+]
+
+
+def get_field(s, dotted: str):
+    obj = s
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def set_field(s, dotted: str, value) -> None:
+    *parents, last = dotted.split(".")
+    obj = s
+    for part in parents:
+        obj = getattr(obj, part)
+    setattr(obj, last, value)
+
+
 def validate(s: Scenario, source: str = "scenario") -> None:
+    """Checks every field's value (see RULES); an error names the source, the field, the
+    value and what is expected."""
     from gainfield.config_io import ConfigError
+    from gainfield.noise import PRESETS
     from gainfield.planner import VARIANTS
 
     if s.variant not in VARIANTS:
         raise ConfigError(f"{source}: field 'variant': '{s.variant}' is not one of {sorted(VARIANTS)}")
-    if s.view_budget < 0:
-        raise ConfigError(f"{source}: field 'view_budget' must be >= 0, got {s.view_budget}")
-    if not 0 < s.image_scale <= 1:
-        raise ConfigError(f"{source}: field 'image_scale' must be in (0, 1], got {s.image_scale}")
-    if s.sim_time_limit <= 0:
-        raise ConfigError(f"{source}: field 'sim_time_limit' must be positive")
-    if s.evaluation.mesh_method not in ("fused_depth", "density"):
-        raise ConfigError(f"{source}: field 'evaluation.mesh_method' must be fused_depth or density, "
-                          f"got '{s.evaluation.mesh_method}'")
-    if s.device not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"{source}: field 'device' must be auto, cpu or cuda, got '{s.device}'")
+    if s.depth_noise and s.depth_noise not in PRESETS:
+        raise ConfigError(f"{source}: field 'depth_noise': '{s.depth_noise}' is not one of "
+                          f"{sorted(PRESETS)} (or empty: the scene's preset)")
+    for field, ok, expected, _ in RULES:
+        value = get_field(s, field)
+        if not ok(value):
+            raise ConfigError(f"{source}: field '{field}' must be {expected}, got {value!r}")

@@ -212,7 +212,7 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
 
     ``fused_depth`` (default): the NeRF's own depth and colour rendered at the keyframes'
     poses (at ``render_scale`` of their resolution) and fused into a fine TSDF at the
-    scene's fine voxel (as nerfstudio's ``ns-export tsdf`` does): the surface the field
+    scene's fine voxel (coarser for coarse images: ``fusion_voxel``; as nerfstudio's ``ns-export tsdf`` does): the surface the field
     renders, without the floaters an iso-surface keeps, and defined indoors, where the
     density that renders the walls may never cross a fixed level.
     ``density``: marching cubes of the density at the level ln 2 / ``resolution``, over the
@@ -226,11 +226,15 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
         return nerf.mesh(lo - margin, hi + margin, resolution)
     if method != "fused_depth":
         raise ValueError(f"nerf mesh method must be 'fused_depth' or 'density', got '{method}'")
-    from gainfield.fine_tsdf import default_fine_voxel, FineTsdf
+    from gainfield.fine_tsdf import FineTsdf, fusion_voxel
 
+    if not keyframes:
+        import trimesh
+
+        return trimesh.Trimesh()
     margin = evaluation_margin(lo, hi)
-    tsdf = FineTsdf(lo, hi, default_fine_voxel(scene), depth_max=scene.config.camera.depth_max,
-                    margin=margin)
+    voxel = fusion_voxel(scene, keyframes[0].camera().scaled(render_scale))
+    tsdf = FineTsdf(lo, hi, voxel, depth_max=scene.config.camera.depth_max, margin=margin)
     for kf in keyframes:
         cam = kf.camera().scaled(render_scale)
         out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC))
@@ -264,6 +268,10 @@ def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "f
               "mesh_method": mesh_method, "wall_images_s": images_s, "wall_mesh_s": mesh_s}
     if mesh_method == "density":
         record["mesh_resolution_m"] = mesh_resolution
+    elif keyframes:
+        from gainfield.fine_tsdf import fusion_voxel
+
+        record["mesh_voxel_m"] = fusion_voxel(ev.scene, keyframes[0].camera().scaled(0.5))
     if "uncertainty_error_spearman" in images:
         record["uncertainty_error_spearman"] = images["uncertainty_error_spearman"]
     return record, mesh
@@ -273,9 +281,10 @@ def evaluate_fine_tsdf(ev: Evaluation, keyframes, voxel: float | None = None) ->
     """The fine-TSDF reference of ``keyframes``: fused, meshed, scored; (record, mesh)."""
     import time
 
-    from gainfield.fine_tsdf import MeshRenderer, default_fine_voxel, fuse_keyframes
+    from gainfield.fine_tsdf import MeshRenderer, default_fine_voxel, fusion_voxel, fuse_keyframes
 
-    voxel = voxel or default_fine_voxel(ev.scene)
+    voxel = voxel or (fusion_voxel(ev.scene, keyframes[0].camera()) if keyframes
+                      else default_fine_voxel(ev.scene))
     t = time.perf_counter()
     tsdf = fuse_keyframes(ev.scene, keyframes, voxel)
     fuse_s = time.perf_counter() - t

@@ -184,10 +184,24 @@ def default_fine_voxel(scene) -> float:
     return float(v) if v > 0 else scene.config.planning.l_res / 10.0
 
 
+def fusion_voxel(scene, camera) -> float:
+    """The voxel to fuse images of ``camera`` at: the scene's fine voxel, or, for coarse
+    images, 0.4 x the pixel footprint at the scene's typical depth d_u = (d_min + d_max) / 2.
+    Open3D allocates voxel blocks (8^3 voxels) only where depth points fall, so with pixels
+    farther apart than ~2.5 voxels the blocks between them stay empty and the mesh is a
+    sparse dot pattern (measured: a tiny mission's 20 x 20 renders at 1 cm gave 1% of the
+    cabin's surface).  At full size (400 x 400, half-resolution renders) every shipped
+    scene keeps its fine voxel."""
+    p = scene.config.planning
+    d_u = 0.5 * (p.d_min + p.d_max)
+    return max(default_fine_voxel(scene), 0.4 * d_u / camera.focal)
+
+
 def fuse_keyframes(scene, keyframes, voxel: float | None = None) -> FineTsdf:
-    """A fine TSDF of ``keyframes`` around the scene's evaluation box."""
+    """A fine TSDF of ``keyframes`` around the scene's evaluation box (``voxel`` None: the
+    fusion voxel of their camera)."""
     lo, hi = scene.evaluation_bounds()
-    voxel = voxel or default_fine_voxel(scene)
+    voxel = voxel or (fusion_voxel(scene, keyframes[0].camera()) if keyframes else default_fine_voxel(scene))
     margin = 0.1 * float(np.linalg.norm(hi - lo))
     tsdf = FineTsdf(lo, hi, voxel, depth_max=scene.config.camera.depth_max, margin=margin)
     tsdf.integrate_keyframes(keyframes)

@@ -267,3 +267,22 @@ def test_a_near_empty_mesh_is_an_evaluation_error_not_a_number():
     # C.R. at 5 cm: the patch and a 5 cm band around it, (0.41 + 2.56 x 0.05 + pi 0.05^2) / 4
     assert "error" not in small and small["completion_ratio"] == pytest.approx(0.136, abs=0.015)
     assert small["accuracy_cm"] < 1.0
+
+
+@pytest.mark.parametrize("name", ["cabin", "childroom", "alexander"])
+def test_fusion_voxel_keeps_the_fine_voxel_at_full_size_and_coarsens_for_small_images(name):
+    """At 400 x 400 (and the NeRF mesh's half-resolution renders) every shipped scene fuses
+    at its fine voxel; a --quick mission's 100 x 100 images fuse at 0.4 x their pixel
+    footprint at d_u, so Open3D's voxel blocks between depth points are not left empty."""
+    from gainfield.fine_tsdf import default_fine_voxel, fusion_voxel
+    from gainfield.scene import load_scene
+
+    scene = load_scene(name)
+    cam = scene.camera_model()
+    assert fusion_voxel(scene, cam) == fusion_voxel(scene, cam.scaled(0.5)) == default_fine_voxel(scene)
+    p = scene.config.planning
+    small = cam.scaled(0.25)
+    expected = max(default_fine_voxel(scene), 0.4 * 0.5 * (p.d_min + p.d_max) / small.focal)
+    assert fusion_voxel(scene, small) == pytest.approx(expected)
+    if name == "cabin":
+        assert fusion_voxel(scene, small.scaled(0.5)) > 3 * default_fine_voxel(scene)  # its NeRF mesh

@@ -1,0 +1,86 @@
+"""The command line's contract: every scenario field rule, exit codes (0 done, 1 a mission
+that did not finish its budget, 2 bad input, 130 Ctrl-C), and an interrupted mission keeps
+what it captured."""
+
+import dataclasses
+import json
+
+import pytest
+import yaml
+
+from gainfield.config_io import ConfigError
+from gainfield.diagrams.cli import main
+from gainfield.diagrams.scenario import RULES, Scenario, get_field, set_field, validate
+
+
+def test_the_default_scenario_is_valid():
+    validate(Scenario())
+    for field, ok, _, bad in RULES:
+        assert ok(get_field(Scenario(), field)), field
+        assert not ok(bad), field
+
+
+@pytest.mark.parametrize("field,bad", [(r[0], r[3]) for r in RULES] +
+                         [("variant", "V9"), ("depth_noise", "kinect-ish")])
+def test_every_field_rule_names_the_field_value_and_expectation(field, bad):
+    s = Scenario()
+    set_field(s, field, bad)
+    with pytest.raises(ConfigError, match=rf"my.yaml: field '{field}'") as e:
+        validate(s, "my.yaml")
+    assert repr(bad) in str(e.value) or str(bad) in str(e.value)
+
+
+def _scenario_file(tmp_path, **changes):
+    from test_mission import tiny_scenario
+
+    s = tiny_scenario()
+    for k, v in changes.items():
+        set_field(s, k, v)
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(dataclasses.asdict(s)))
+    return path
+
+
+def test_bad_input_exits_2_with_the_file_and_field(tmp_path, capsys):
+    path = _scenario_file(tmp_path, **{"planner.n_loc": 0})
+    assert main(["--threads", "2", "mission", "--scenario", str(path), "--out", str(tmp_path / "o"),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "field 'planner.n_loc' must be > 0" in err and "got 0" in err
+    assert not (tmp_path / "o" / "metrics.json").exists(), "refused before anything ran"
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("nerf: {iteratons: 3}\n")
+    assert main(["mission", "--scenario", str(typo), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "typo.yaml" in err and "iteratons" in err
+    assert main(["mission", "--scenario", str(tmp_path / "missing.yaml"), "--no-progress"]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+
+
+def test_ctrl_c_exits_130_and_keeps_what_was_captured(tmp_path, monkeypatch, capsys):
+    """Ctrl-C at the first planning step (after the 5 seed views): exit code 130, the
+    keyframes, trajectory, replay and metrics.json (status "interrupted") are written, and
+    no final training or evaluation is started."""
+    import torch
+
+    from gainfield.planner import GainFieldPlanner
+
+    def interrupted(self, vol, nerf, p_s):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(GainFieldPlanner, "plan_step", interrupted)
+    threads = torch.get_num_threads()
+    out = tmp_path / "run"
+    try:
+        rc = main(["--threads", "2", "mission", "--scenario", str(_scenario_file(tmp_path)),
+                   "--out", str(out), "--no-progress"])
+    finally:
+        torch.set_num_threads(threads)
+    assert rc == 130
+    assert "interrupted" in capsys.readouterr().err
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["status"] == "interrupted" and saved["interrupted"]
+    assert saved["views_captured"] == 5 and len(list((out / "keyframes").glob("rgb_*.png"))) == 5
+    assert "evaluation" not in saved and "final_training_s" not in saved["wall_time_s"]
+    assert (out / "trajectory.csv").exists() and (out / "replay.html").exists()
+    assert (out / "nerf" / "nerf.pt").exists(), "the model is kept: gainfield evaluate can score it"
