@@ -2,18 +2,33 @@
 
 import os
 
+# Before anything can import torch (and with it MKL): strict conditional numerical
+# reproducibility, so the determinism tests compare floats exactly whatever the import order.
+os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("GAINFIELD_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+_TORCH_THREADS = torch.get_num_threads()
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads():
+    """A mission sets torch's thread count (its scenario's torch_threads): put back the
+    session's count after every test, so none leaks into the next."""
+    yield
+    torch.set_num_threads(_TORCH_THREADS)
 
 
 def asymmetric_mesh() -> trimesh.Trimesh:
