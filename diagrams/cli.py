@@ -49,14 +49,9 @@ def _cmd_mission(args) -> int:
         if value is not None:
             setattr(s, field, value)
     if args.quick:
-        s.image_scale = min(s.image_scale, 0.25)
-        s.nerf.final_iterations = min(s.nerf.final_iterations, 100)
-        s.nerf.iterations = min(s.nerf.iterations, 5)
-        s.evaluation.test_views = 8 if s.evaluation.test_views == 0 else min(s.evaluation.test_views, 8)
-        s.evaluation.per_step_views = min(s.evaluation.per_step_views, 2)
-        s.evaluation.points = min(s.evaluation.points, 20000)
-        s.planner.n_loc = min(s.planner.n_loc, 30)
-        s.planner.mlp_epochs = min(s.planner.mlp_epochs, 100)
+        from gainfield.diagrams.scenario import make_quick
+
+        make_quick(s)
     out = args.out or f"runs/{s.scene if '/' not in s.scene else 'scene'}-{s.variant.lower()}-seed{s.seed}"
     result = run_mission(s, out, live=args.live, progress=not args.no_progress)
     ev = result.get("evaluation", {})

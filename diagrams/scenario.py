@@ -91,6 +91,21 @@ class Scenario:
     evaluation: EvaluationParams = dataclasses.field(default_factory=EvaluationParams)
 
 
+def make_quick(s: Scenario) -> Scenario:
+    """``gainfield mission --quick``: the same mission, small and fast to try things
+    (100 x 100 images, short training, 30 candidate locations, 8 test views, 20k surface
+    points); changes ``s`` in place and returns it."""
+    s.image_scale = min(s.image_scale, 0.25)
+    s.nerf.final_iterations = min(s.nerf.final_iterations, 100)
+    s.nerf.iterations = min(s.nerf.iterations, 5)
+    s.evaluation.test_views = 8 if s.evaluation.test_views == 0 else min(s.evaluation.test_views, 8)
+    s.evaluation.per_step_views = min(s.evaluation.per_step_views, 2)
+    s.evaluation.points = min(s.evaluation.points, 20000)
+    s.planner.n_loc = min(s.planner.n_loc, 30)
+    s.planner.mlp_epochs = min(s.planner.mlp_epochs, 100)
+    return s
+
+
 def load_scenario(filename=None, defaults: Scenario | None = None) -> Scenario:
     from gainfield.config_io import load_typed
 

@@ -214,3 +214,40 @@ def test_evaluate_rescores_a_stored_mission_to_the_same_figures(two_runs, tmp_pa
         assert again[k] == pytest.approx(ev[k], rel=1e-6, abs=1e-9), k
     assert again["views_evaluated"] == ev["views_evaluated"] and not again["scenario_fields_ignored"]
     assert main(["evaluate", str(tmp_path)]) == 2
+
+
+# Measured at seed 0 on 2 cores (benchmarks' machine), 12 views of --quick: path 16.0 /
+# 5.7 / 155 m, C.R. at two mesh voxels 0.53 / 0.23 / 0.20.  Floors at ~2/3 of that: a
+# vehicle that stays in one quadrant or a mesh that comes out empty (the childroom's
+# iso-surface once gave C.R. 0.005) fails, run-to-run numerics across machines do not.
+QUICK_FLOORS = {"cabin": (8.0, 0.35), "childroom": (3.0, 0.15), "alexander": (80.0, 0.12)}
+
+
+@pytest.mark.parametrize("name", sorted(QUICK_FLOORS))
+def test_quick_mission_of_each_shipped_scene_moves_and_covers_it(name, tmp_path):
+    """A --quick mission (12 views) of every shipped scene: the budget is captured, at
+    most one step ends unreachable, the vehicle flies at least the floor's path without
+    touching anything, and the NeRF's mesh lies within two of its voxels of the ground
+    truth over at least the floor's share of it (at 100 x 100 a pixel is ~4 cm at the
+    cabin's 3.5 m, so the paper's 1 cm C.R. cannot measure coverage here)."""
+    from gainfield.diagrams.scenario import make_quick
+    from gainfield.metrics import SurfaceEvaluator
+    from gainfield.scene import load_scene
+
+    s = make_quick(Scenario(scene=name, variant="V6", seed=0, view_budget=12, device="cpu",
+                            torch_threads=2))
+    s.evaluation.per_step = False
+    s.evaluation.fine_tsdf = False
+    r = run_mission(s, tmp_path, progress=False)
+    min_path, min_coverage = QUICK_FLOORS[name]
+    assert r["status"] == "view budget captured", r.get("error")
+    assert r["views_captured"] == 12 and r["collision"] is None
+    assert sum("unreachable" in step["status"] for step in r["steps"]) <= 1
+    assert r["path_length_m"] >= min_path, r["path_length_m"]
+    ev = r["evaluation"]
+    assert "surface_error" not in ev and math.isfinite(ev["accuracy_cm"])
+    scene = load_scene(name)
+    threshold = max(scene.config.completion_threshold, 2 * ev["mesh_voxel_m"])
+    coverage = SurfaceEvaluator(scene, count=20_000, seed=0, threshold=threshold).score(
+        trimesh.load(tmp_path / "mesh.ply")).completion_ratio
+    assert coverage >= min_coverage, (coverage, threshold)
