@@ -56,6 +56,14 @@ def test_surface_compared_with_itself_and_shifted():
     assert s.completion == pytest.approx(d, abs=0.004)
     assert s.completion_ratio == 0.0
     assert surface_metrics(shifted, gt, threshold=0.05).completion_ratio > 0.99
+    # The shift is symmetric; half of it is not: the x < 0 half of the shifted plane is
+    # d from the truth (accuracy d), the truth's x > 0 half is on average ~0.6 m from it
+    # (completion), and only the truth's covered half is within 5 cm (C.R. ~0.5, where a
+    # ratio over the reconstructed points would read 1).
+    half = shifted[shifted[:, 0] < 0]
+    h = surface_metrics(half, gt, threshold=0.05)
+    assert h.accuracy == pytest.approx(d, abs=0.004)
+    assert h.completion > 0.25 and h.completion_ratio == pytest.approx(0.5 + 0.05 / 2.4, abs=0.02)
 
 
 def test_empty_reconstruction_gets_documented_worst_case(cabin):

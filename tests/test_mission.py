@@ -94,9 +94,9 @@ def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
     assert result["min_clearance_m"] > 0.3 and result["collision"] is None
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["scenario"]["variant"] == "V6" and "drake" in saved["versions"]
-    for step in result["steps"]:
-        assert step["T_SP"] == pytest.approx(step["T_train"] + step["T_query"] + step["T_planner"],
-                                             abs=1e-3)
+    # planning happens inside the flight loop: its measured time cannot exceed the loop's
+    assert 0.0 < result["T_GP_s"] <= result["wall_time_s"]["flight_loop_s"]
+    assert result["wall_time_s"]["planning_in_flight_s"] == pytest.approx(result["T_GP_s"])
 
 
 def test_one_seed_gives_the_same_mission_twice(two_runs):

@@ -224,3 +224,21 @@ def test_density_grid_is_rebuilt_when_the_model_changes(box_scene):
     exact = lo + (hi - lo) * idx / (n - 1)
     assert float(g1[0, 0, idx[2], idx[1], idx[0]]) == pytest.approx(
         float(nerf.field.density(exact[None]).detach()[0]), rel=1e-4, abs=1e-5)
+
+
+def test_density_mesh_is_the_iso_surface_of_a_known_field():
+    """A field whose density falls linearly from 40 / m at the centre to 0 at 1 m: the
+    default level ln 2 / 0.05 = 13.9 lies at r = 1 - 13.9 / 40 = 0.653 m, and marching
+    cubes finds it within a tenth of the grid step; a field that never reaches the level
+    gives an empty mesh (the indoor failure that made fused depth the default)."""
+    nerf = Nerf(BOX_LO, BOX_HI, _cfg())
+    nerf.field.density = lambda x: torch.clamp(40.0 * (1.0 - torch.linalg.norm(x, dim=1)), min=0.0)
+    mesh = nerf.mesh(BOX_LO, BOX_HI, 0.05)
+    r = np.linalg.norm(mesh.vertices, axis=1)
+    assert len(mesh.faces) > 1000
+    assert np.abs(r - (1 - math.log(2) / 0.05 / 40)).max() < 0.005
+    assert nerf.mesh(BOX_LO, BOX_HI, 0.05, level=20.0).vertices.shape[0] > 0
+    assert np.linalg.norm(nerf.mesh(BOX_LO, BOX_HI, 0.05, level=20.0).vertices, axis=1).mean() \
+        == pytest.approx(0.5, abs=0.005)
+    nerf.field.density = lambda x: torch.full((len(x),), 5.0)
+    assert len(nerf.mesh(BOX_LO, BOX_HI, 0.05).faces) == 0
