@@ -7,7 +7,7 @@ Setting: ``--keyframes`` views captured on a ring around the cabin, fused into t
 TSDF, and a NeRF trained ``--train`` steps on them; then one planning step of each
 variant from the same position.  Prints T_s, T_train, T_query (with N_query), T_planner and
 T_SP per variant, and N / T_query for g_phi and for the NeRF.  Goal on 2 cores: T_SP <= 1 s
-for V6 (the paper: 1.77 s on two RTX 3090).
+for V6 (the paper: 1.77 s on two RTX 3090); a map with no free space gives up in < 5 s.
 """
 
 import argparse
@@ -76,6 +76,15 @@ def main():
     t_nerf = (time.perf_counter() - t) / 26
     print(f"gain query: g_phi {1e3 * t_mlp:.3f} ms/point ({1 / t_mlp:,.0f} points/s), "
           f"NeRF {1e3 * t_nerf:.1f} ms/point ({1 / t_nerf:,.1f} points/s), speed-up {t_nerf / t_mlp:,.0f}x")
+    # No free space at all (the suite checks the outcome; the time to give up is here).
+    full = make_volume_factory(scene)()
+    full.count[:] = 1
+    full.tsdf[:], full.weight[:] = -1.0, 1.0
+    full.version += 1
+    t = time.perf_counter()
+    res = planner.plan_step(full, nerf, p_s)
+    print(f"all-occupied map: '{res.status}' after widening to {res.radius_used:.1f} m "
+          f"in {time.perf_counter() - t:.2f} s (goal < 5 s)")
 
 
 if __name__ == "__main__":
