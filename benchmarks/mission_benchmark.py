@@ -20,17 +20,7 @@ import json
 
 from gainfield.diagrams.mission import run_mission
 from gainfield.diagrams.scenario import Scenario
-
-# Table I of the paper (V6 of each scene; V1 of the cabin).
-PAPER = {("cabin", "V6"): {"psnr": 28.47, "accuracy_cm": 1.04, "completion_cm": 1.01, "completion_ratio": 0.76,
-                           "T_GP_s": 388.0, "path_length_m": 40.98},
-         ("cabin", "V1"): {"psnr": 25.69, "accuracy_cm": 1.56, "completion_cm": 1.16, "completion_ratio": 0.68,
-                           "T_GP_s": 5109.0, "path_length_m": 44.86},
-         ("childroom", "V6"): {"psnr": 28.28, "accuracy_cm": 5.44, "completion_cm": 3.52,
-                               "completion_ratio": 0.78, "T_GP_s": 1366.0, "path_length_m": 19.53},
-         ("alexander", "V6"): {"psnr": 24.42, "accuracy_cm": 17.70, "completion_cm": 12.40,
-                               "completion_ratio": 0.71, "T_GP_s": 393.0, "path_length_m": 347.33}}
-
+from gainfield.paper import paper_figures
 
 def unreachable_steps(result) -> int:
     return sum(1 for s in result["steps"] if "unreachable" in s["status"])
@@ -74,7 +64,7 @@ def main():
         for err in (ev.get("surface_error"), r.get("evaluation_error")):
             if err:
                 print(f"{'':14s} evaluation error: {err.strip().splitlines()[-1]}")
-        p = PAPER.get((scene, v))
+        p = paper_figures(scene, v)
         if p:
             print(f"{'':10s} {'':3s} {p['psnr']:6.2f} {'':6s} {'':5s} {p['accuracy_cm']:7.2f} "
                   f"{p['completion_cm']:8.2f} {p['completion_ratio']:5.2f} {'':7s} {p['T_GP_s']:7.0f} "

@@ -21,26 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-PAPER = {"cabin": {"psnr": 28.47, "accuracy_cm": 1.04, "completion_cm": 1.01, "completion_ratio": 0.76},
-         "childroom": {"psnr": 28.28, "accuracy_cm": 5.44, "completion_cm": 3.52, "completion_ratio": 0.78},
-         "alexander": {"psnr": 24.42, "accuracy_cm": 17.70, "completion_cm": 12.40, "completion_ratio": 0.71}}
+from gainfield.evaluation import t_interval
+from gainfield.paper import paper_figures
+
 GOALS = {"psnr": ">= 27", "ssim": ">= 0.85", "accuracy_cm": "<= 2", "completion_cm": "<= 1.5",
          "completion_ratio": ">= 0.6", "wall_time_total_s": "<= 600"}
 ROWS = [("psnr", "PSNR dB"), ("ssim", "SSIM"), ("depth_l1_cm", "depth L1 cm"),
         ("accuracy_cm", "Acc cm"), ("completion_cm", "Comp cm"), ("completion_ratio", "C.R."),
         ("seen_fraction", "seen fraction"), ("uncertainty_error_spearman", "unc.-error rho")]
-
-
-def interval(values) -> tuple[float, float]:
-    """Mean and half-width of the 95% Student-t interval (nan with fewer than 2 values)."""
-    from scipy.stats import t
-
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
-    if len(v) == 0:
-        return float("nan"), float("nan")
-    if len(v) == 1:
-        return float(v[0]), float("nan")
-    return float(v.mean()), float(t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
 
 
 def finished(folder: Path) -> dict | None:
@@ -74,7 +62,7 @@ def main():
     if not runs:
         print("no finished runs")
         return
-    paper = PAPER.get(args.scene, {})
+    paper = paper_figures(args.scene, args.method)
     print(f"{args.scene} {args.method}: {len(runs)} seeds ({', '.join(str(s) for s, _ in runs)}), "
           f"{runs[0][1]['evaluation']['views_evaluated']} test views each")
     head = f"{'figure':16s}" + "".join(f"{'seed ' + str(s):>16s}" for s, _ in runs)
@@ -87,11 +75,11 @@ def main():
             vals.append(x)
             sem = ev.get("images", {}).get(key, {}).get("sem") if key in ("psnr", "ssim", "depth_l1_cm") else None
             cells.append(f"{x:9.3f}" + (f" +-{sem:4.2f}" if sem is not None and math.isfinite(sem) else " " * 7))
-        m, h = interval(vals)
+        m, h = t_interval(vals)
         fine = [r["evaluation"].get("fine_tsdf", {}).get(key) for _, r in runs]
-        fm, _ = interval([f for f in fine if f is not None])
+        fm, _ = t_interval([f for f in fine if f is not None])
         ceil = [r["evaluation"].get("ceiling", {}).get(key) for _, r in runs]
-        cm, _ = interval([c for c in ceil if c is not None])
+        cm, _ = t_interval([c for c in ceil if c is not None])
         print(f"{label:16s}" + "".join(f"{c:>16s}" for c in cells) + f"{m:10.3f} +- {h:5.3f}"
               + f"{fm:11.3f}" + f"{cm:9.3f}" + f"{paper.get(key, float('nan')):8.2f}"
               + f"{GOALS.get(key, ''):>8s}")
@@ -100,10 +88,10 @@ def main():
             "per_step_evaluation_in_flight_s", "final_training_s", "evaluation_s"]
     for k in keys:
         vals = [r["wall_time_s"].get(k, float("nan")) for _, r in runs]
-        m, h = interval(vals)
+        m, h = t_interval(vals)
         print(f"  {k:34s}" + "".join(f"{v:9.1f}" for v in vals) + f"   mean {m:7.1f} +- {h:5.1f}")
     vals = [r["wall_time_total_s"] for _, r in runs]
-    m, h = interval(vals)
+    m, h = t_interval(vals)
     print(f"  {'whole mission':34s}" + "".join(f"{v:9.1f}" for v in vals) + f"   mean {m:7.1f} +- {h:5.1f}"
           f"   goal {GOALS['wall_time_total_s']}")
     print(f"  views {[r['views_captured'] for _, r in runs]}, path m "

@@ -3,6 +3,7 @@
     gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6
     gainfield demo --scene cabin --out runs/demo      # fly a ring of views, capture RGB-D
     gainfield evaluate runs/cabin-v6                   # re-score a stored mission
+    gainfield benchmark --methods V1 V6 --seeds 0 1 2  # a grid of missions on Ray, tabulated
     gainfield scenes                                   # list the shipped scenes
     gainfield scene-info PATH_OR_NAME [--overrides Y]  # load any scene and describe it
 """
@@ -85,6 +86,32 @@ def _cmd_evaluate(args) -> int:
                                                       "completion_ratio", "error") if k in fine}
     print(json.dumps(summary, indent=2, default=float))
     return 0
+
+
+def _cmd_benchmark(args) -> int:
+    from gainfield.diagrams.benchmark import Grid, aggregate, load_grid, run_grid, write_table
+
+    g = load_grid(args.grid) if args.grid else Grid()
+    for field in ("scenes", "methods", "seeds", "out", "scenario", "address"):
+        value = getattr(args, field)
+        if value is not None:
+            setattr(g, field, value)
+    if args.threads_per_task is not None:
+        g.threads_per_task = args.threads_per_task
+    g.quick = g.quick or args.quick
+    g.rerun_failed = g.rerun_failed or args.rerun_failed
+    if args.table_only:
+        rows = aggregate(g)
+        write_table(g, rows)
+        print(f"table: {g.out}/table.md")
+        return 0
+    result = run_grid(g, progress=not args.no_progress)
+    n = len(result["launched"])
+    print(f"{n} run(s) launched, {len(result['finished'])} finished, {len(result['failed'])} failed, "
+          f"{len(result['skipped'])} already done; table: {g.out}/table.md")
+    for key, error in result["failed"].items():
+        print(f"failed: {key}: {error.strip().splitlines()[-1] if error.strip() else error}", file=sys.stderr)
+    return 1 if result["failed"] else 0
 
 
 def _cmd_scenes(args) -> int:
@@ -172,6 +199,30 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--mesh-method", default=None, choices=["fused_depth", "density"],
                           help="how the NeRF's surface is extracted (default: the run's scenario's)")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    bench = sub.add_parser(
+        "benchmark", help="run a grid of missions (scenes x methods x seeds) on Ray and tabulate them",
+        description="Runs every (scene, method, seed) mission of the grid as a Ray task (a local Ray "
+                    "on this machine's cores, or --address), resumably: finished runs are not run "
+                    "again, failed ones are reported and retried with --rerun-failed. Writes "
+                    "OUT/<scene>/<method>/seed<k>/ per run and OUT/table.md, table.csv, table.json "
+                    "(mean and 95%% interval over seeds, the paper's values beside) and plots.")
+    bench.add_argument("--grid", default=None, help="YAML file of the grid's fields (Grid in "
+                                                    "gainfield.diagrams.benchmark); flags override it")
+    bench.add_argument("--scenes", nargs="+", default=None, help="default: cabin childroom alexander")
+    bench.add_argument("--methods", nargs="+", default=None, help="default: V1 ... V6")
+    bench.add_argument("--seeds", nargs="+", type=int, default=None, help="default: 0 1 2")
+    bench.add_argument("--out", default=None, help="results folder (default runs/bench)")
+    bench.add_argument("--scenario", default=None, help="base scenario YAML for every run")
+    bench.add_argument("--quick", action="store_true", help="every run at --quick size")
+    bench.add_argument("--threads-per-task", type=int, default=None,
+                       help="torch threads (and Ray CPUs) of each mission (default 1)")
+    bench.add_argument("--address", default=None,
+                       help="an existing Ray cluster: 'auto' or ray://host:port (default: a local Ray)")
+    bench.add_argument("--rerun-failed", action="store_true", help="retry runs that failed before")
+    bench.add_argument("--table-only", action="store_true", help="re-aggregate what is there, run nothing")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bench.set_defaults(func=_cmd_benchmark)
 
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)

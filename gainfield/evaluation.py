@@ -55,6 +55,19 @@ def summary(values) -> dict:
             "min": float(v.min()), "max": float(v.max())}
 
 
+def t_interval(values) -> tuple[float, float]:
+    """Mean and half-width of the 95% Student-t interval of the finite values (over
+    seeds); the half-width is nan with fewer than 2 values, both are nan with none."""
+    from scipy.stats import t
+
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    if len(v) == 1:
+        return float(v[0]), float("nan")
+    return float(v.mean()), float(t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+
+
 def evenly_spaced(n_total: int, k: int) -> list[int]:
     """k positions spread evenly over range(n_total) (all of them when k >= n_total)."""
     if k <= 0 or k >= n_total:
