@@ -383,14 +383,8 @@ def write_plots(g: Grid, rows: list[dict]) -> None:
             if len(curves) > 1:
                 half = student.ppf(0.975, len(curves) - 1) * ys.std(axis=0, ddof=1) / math.sqrt(len(curves))
                 ax.fill_between(xs, mean - half, mean + half, alpha=0.2)
-        ax.set_title(sc)
-        ax.set_xlabel("views captured")
-        ax.set_ylabel("PSNR dB (per-step record)")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "quality_vs_views.png", dpi=100)
-    plt.close(fig)
+        _label(ax, sc, "views captured", "PSNR dB (per-step record)")
+    _save(plt, fig, out / "quality_vs_views.png")
     fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4), squeeze=False)
     for ax, sc in zip(axes[0], scenes):
         for r in (r for r in rows if r["scene"] == sc):
@@ -400,11 +394,19 @@ def write_plots(g: Grid, rows: list[dict]) -> None:
             ax.errorbar([tg["mean"]], [p["mean"]], xerr=[[np.nan_to_num(tg["ci95"])]],
                         yerr=[[np.nan_to_num(p["ci95"])]], fmt="o", capsize=3, label=r["method"])
         ax.set_xscale("log")
-        ax.set_title(sc)
-        ax.set_xlabel("T_GP s (total planning time)")
-        ax.set_ylabel("PSNR dB")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
+        _label(ax, sc, "T_GP s (total planning time)", "PSNR dB")
+    _save(plt, fig, out / "psnr_vs_tgp.png")
+
+
+def _label(ax, title, xlabel, ylabel):
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+
+
+def _save(plt, fig, path):
     fig.tight_layout()
-    fig.savefig(out / "psnr_vs_tgp.png", dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
