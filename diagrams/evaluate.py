@@ -46,11 +46,11 @@ def _scenario_of(schema, data: dict):
     return yaml_load_typed(schema=schema, data=yaml.safe_dump(kept), defaults=schema()), dropped
 
 
-def rescore(run: str | Path, out: str | Path | None = None, test_views: int | None = None,
-            fine_tsdf: bool = True, mesh_method: str | None = None) -> dict:
+def load_run(run: str | Path, test_views: int | None = None, mesh_method: str | None = None):
+    """A stored mission's (scenario, scene, keyframes, NeRF, coarse TSDF rebuilt from the
+    keyframes, stored metrics); an :class:`EvaluateError` says what is missing."""
     from gainfield.diagrams.mission import make_volume_factory
     from gainfield.diagrams.scenario import Scenario
-    from gainfield.evaluation import Evaluation, evaluate_reconstruction, evenly_spaced
     from gainfield.keyframe import load_keyframes
     from gainfield.nerf import Nerf, field_box
     from gainfield.scene import load_scene
@@ -65,6 +65,7 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
         raise EvaluateError(f"{run}: no keyframes/ folder")
     stored = json.loads(metrics.read_text())
     s, dropped = _scenario_of(Scenario, stored.get("scenario") or {})
+    stored["_dropped_fields"] = dropped
     if test_views is not None:
         s.evaluation.test_views = test_views
     if mesh_method is not None:
@@ -77,6 +78,16 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
     volume = make_volume_factory(scene)()
     for kf in keyframes:
         volume.integrate(kf.depth, kf.camera(), kf.X_WC)
+    return s, scene, keyframes, nerf, volume, stored
+
+
+def rescore(run: str | Path, out: str | Path | None = None, test_views: int | None = None,
+            fine_tsdf: bool = True, mesh_method: str | None = None) -> dict:
+    from gainfield.evaluation import Evaluation, evaluate_reconstruction, evenly_spaced
+
+    run = Path(run)
+    s, scene, keyframes, nerf, volume, stored = load_run(run, test_views, mesh_method)
+    dropped = stored.pop("_dropped_fields")
     camera = keyframes[0].camera()
     t = time.perf_counter()
     ev = Evaluation(scene, camera, points=s.evaluation.points, subset=s.evaluation.test_views)

@@ -118,20 +118,25 @@ class Evaluation:
     """The test-view ground truth of a scene (images rendered once) and its surface
     evaluator; scores any model that renders views and any mesh.
 
-    ``subset``: use only that many evenly spread test views (the per-step curve).
+    ``split``: the test views (the final evaluation, the default) or the validation views
+    (every sweep and tuned default: benchmarks must pass ``split="validation"``).
+    ``subset``: use only that many evenly spread views (the per-step curve).
     ``pixels``: score that many seeded random pixels of each view (the same for every
     view and every call) instead of the whole image: PSNR and depth L1 of those pixels
     are unbiased estimates of the full images' (to within the log), SSIM is not computed.
     """
 
     def __init__(self, scene, camera, points: int = 300_000, subset: int = 0,
-                 surface: SurfaceEvaluator | None = None, pixels: int = 0):
+                 surface: SurfaceEvaluator | None = None, pixels: int = 0, split: str = TEST_SPLIT):
         from gainfield.rendering import GroundTruthRenderer
 
+        if split not in (TEST_SPLIT, "validation"):
+            raise ValueError(f"Evaluation split must be '{TEST_SPLIT}' or 'validation', got '{split}'")
         self.scene = scene
         self.camera = camera
-        ids = scene.heldout_indices(TEST_SPLIT)
-        views = scene.heldout_views(TEST_SPLIT)
+        self.split = split
+        ids = scene.heldout_indices(split)
+        views = scene.heldout_views(split)
         keep = evenly_spaced(len(views), subset)
         self.view_ids = [ids[k] for k in keep]
         self.views = [views[k] for k in keep]

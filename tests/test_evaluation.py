@@ -173,6 +173,21 @@ def test_only_the_evaluation_reads_the_test_views():
                 allowed = {"validation"} | ({"all"} if folder == "tests" else set())
                 if arg not in allowed:
                     offenders.append(f"{path.relative_to(ROOT)}: heldout_...({arg})")
+    # An Evaluation (test views by default) built outside the final evaluation must ask
+    # for the validation split.
+    final = {"evaluation.py", "mission.py", "evaluate.py"}
+    for folder in ("gainfield", "systems", "diagrams", "benchmarks", "notebooks", "models"):
+        for path in (ROOT / folder).rglob("*"):
+            if path.suffix not in (".py", ".ipynb") or path.name in final:
+                continue
+            text = path.read_text()
+            for m in re.finditer(r"\bEvaluation\(", text):
+                depth, end = 1, m.end()
+                while depth and end < len(text):  # the call's arguments, nested calls included
+                    depth += {"(": 1, ")": -1}.get(text[end], 0)
+                    end += 1
+                if 'split="validation"' not in text[m.end():end]:
+                    offenders.append(f"{path.relative_to(ROOT)}: Evaluation(...) without split=\"validation\"")
     assert not offenders, offenders
 
 

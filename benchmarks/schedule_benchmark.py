@@ -1,0 +1,54 @@
+"""How much final training a mission's NeRF is worth, on the validation views.
+
+    python benchmarks/schedule_benchmark.py RUN [--extra 0 500 1000 2000] [--views 24]
+
+Loads a stored mission (its keyframes and its NeRF after the final training, with the
+optimiser's and generators' states, so training on continues exactly as a longer final
+training would), trains it on in steps to each ``--extra`` count of further iterations,
+and scores each on ``--views`` evenly spread *validation* views (never the test views):
+PSNR (mean +- s.e.m.), SSIM, depth L1, and the fused-depth mesh's Acc / Comp / C.R. against
+the ground truth, with the training seconds.  This chooses ``nerf.final_iterations``.
+"""
+
+import argparse
+import time
+
+from gainfield.diagrams.evaluate import load_run
+from gainfield.evaluation import Evaluation, evaluate_nerf
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run", help="a mission's results folder")
+    parser.add_argument("--extra", type=int, nargs="+", default=[0, 500, 1000, 2000])
+    parser.add_argument("--views", type=int, default=24, help="validation views scored")
+    args = parser.parse_args()
+    s, scene, keyframes, nerf, volume, _ = load_run(args.run)
+    ev = Evaluation(scene, keyframes[0].camera(), points=s.evaluation.points, subset=args.views,
+                    split="validation")
+    base = nerf.iteration
+    print(f"{args.run}: NeRF at {base} iterations ({s.nerf.final_iterations} of them final), "
+          f"{len(keyframes)} keyframes, {len(ev.views)} validation views")
+    print(f"{'extra':>6s} {'iters':>6s} {'train s':>7s} {'PSNR':>6s} {'s.e.m.':>6s} {'SSIM':>5s} "
+          f"{'depth cm':>8s} {'Acc cm':>7s} {'Comp cm':>8s} {'C.R.':>5s}")
+    done = 0
+    train_s = 0.0
+    for extra in sorted(args.extra):
+        t = time.perf_counter()
+        nerf.train(extra - done)
+        train_s += time.perf_counter() - t
+        done = extra
+        rec, _ = evaluate_nerf(ev, nerf, volume, keyframes, s.evaluation.mesh_method,
+                               s.evaluation.mesh_resolution or scene.config.planning.l_res / 5.0)
+
+        def f(key, digits=2):
+            v = rec.get(key)
+            return "-" if v is None else f"{v:.{digits}f}"
+
+        print(f"{extra:6d} {nerf.iteration:6d} {train_s:7.1f} {f('psnr'):>6s} {f('psnr_sem'):>6s} "
+              f"{f('ssim', 3):>5s} {f('depth_l1_cm'):>8s} {f('accuracy_cm'):>7s} {f('completion_cm'):>8s} "
+              f"{f('completion_ratio', 3):>5s}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
