@@ -52,9 +52,11 @@ def ring_plan(scene: Scene, count: int):
 
 
 def scaled_limits(scene: Scene) -> TrackerLimits:
-    """Speed limits scaled with the scene (the cabin's 1 m/s for a 3 m sampling radius)."""
-    s = max(1.0, scene.config.planning.l_s / 3.0)
-    return TrackerLimits(max_speed=1.0 * min(s, 8.0), max_acceleration=1.0 * min(s, 4.0))
+    """The scene's tracker limits (scenario.scene_motion_defaults, as a mission flies it)."""
+    from gainfield.diagrams.scenario import scene_motion_defaults
+
+    d = scene_motion_defaults(scene)
+    return TrackerLimits(max_speed=d["tracker.max_speed"], max_acceleration=d["tracker.max_acceleration"])
 
 
 def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: int = 8,
@@ -70,10 +72,12 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
     limits = scaled_limits(scene)
     from gainfield.systems.capture import CaptureTolerance
 
-    tol_scale = max(1.0, scene.config.planning.l_s / 3.0)
+    from gainfield.diagrams.scenario import scene_motion_defaults
+
+    d = scene_motion_defaults(scene)
     stack = add_flight_stack(builder, scene, camera=camera, seed=seed, limits=limits,
-                             tolerance=CaptureTolerance(position=0.1 * tol_scale,
-                                                        speed=0.1 * tol_scale),
+                             tolerance=CaptureTolerance(position=d["capture.position"],
+                                                        speed=d["capture.speed"]),
                              meshcat=meshcat, recording=True)
     plan = ring_plan(scene, views)
     source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))

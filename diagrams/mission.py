@@ -38,7 +38,7 @@ from gainfield.scene import Scene, load_scene
 from gainfield.tsdf import TsdfVolume, depth_image
 from gainfield.diagrams.flight import add_flight_stack, initial_state
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
-from gainfield.diagrams.scenario import Scenario, validate
+from gainfield.diagrams.scenario import Scenario, resolve_scenario, scene_scale, validate
 from gainfield.systems.capture import CaptureTolerance
 from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
 from gainfield.systems.mission_monitor import MissionMonitor
@@ -62,10 +62,6 @@ class Mission:
     evaluations: dict = dataclasses.field(default_factory=dict)
 
 
-def scene_scale(scene: Scene) -> float:
-    return max(1.0, scene.config.planning.l_s / 3.0)
-
-
 def make_volume_factory(scene: Scene):
     p = scene.config.planning
     lo, hi = scene.flight_bounds()
@@ -78,19 +74,19 @@ def make_volume_factory(scene: Scene):
 
 
 def build_mission(s: Scenario, meshcat=None) -> Mission:
+    """The mission's Diagram for scenario ``s``, resolved first (``resolve_scenario``):
+    every value it runs with is in ``Mission.scenario``, nothing is scaled behind it."""
     validate(s)
     scene = load_scene(s.scene, overrides=s.scene_overrides or None)
+    s = resolve_scenario(s, scene)
     camera = scene.camera_model()
     if s.image_scale != 1.0:
         camera = camera.scaled(s.image_scale)
-    k = scene_scale(scene)
-    limits = TrackerLimits(max_speed=s.tracker.max_speed * min(k, 8.0),
-                           max_acceleration=s.tracker.max_acceleration * min(k, 4.0),
+    limits = TrackerLimits(max_speed=s.tracker.max_speed, max_acceleration=s.tracker.max_acceleration,
                            max_yaw_rate=s.tracker.max_yaw_rate, hold_time=s.tracker.hold_time)
-    tol = CaptureTolerance(position=s.capture.position * k, yaw_deg=s.capture.yaw_deg,
-                           speed=s.capture.speed * k)
+    tol = CaptureTolerance(position=s.capture.position, yaw_deg=s.capture.yaw_deg, speed=s.capture.speed)
     builder = DiagramBuilder()
-    stack = add_flight_stack(builder, scene, camera=camera, noise=s.depth_noise or None,
+    stack = add_flight_stack(builder, scene, camera=camera, noise=s.depth_noise,
                              seed=s.seed, limits=limits, tolerance=tol, meshcat=meshcat,
                              recording=meshcat is not None, view_timeout=s.tracker.view_timeout)
     mapper = builder.AddSystem(TsdfMapper(make_volume_factory(scene)))
@@ -115,7 +111,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
                                    seed=s.seed)
     lo, hi = scene.flight_bounds()
     core = GainFieldPlanner(pcfg, camera, lo, hi, scene.config.scene_center, scene.config.planning.d_f)
-    budget = s.view_budget or scene.config.view_budget
+    budget = s.view_budget
     p0, _ = scene.start_pose()
     planner = builder.AddSystem(GainFieldPlannerSystem(
         core, budget, p0, seed_count=pp.seed_views, seed_spread=0.4 * scene.config.planning.l_s,
@@ -289,7 +285,7 @@ def _evaluation(m: Mission, subset: int = 0):
 
 
 def _mesh_resolution(m: Mission) -> float:
-    return m.scenario.evaluation.mesh_resolution or m.scene.config.planning.l_res / 5.0
+    return m.scenario.evaluation.mesh_resolution  # resolved: l_res / 5 unless the scenario set it
 
 
 def _step_evaluation(m: Mission, step: int) -> dict:

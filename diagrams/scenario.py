@@ -11,8 +11,8 @@ import typing
 
 @dataclasses.dataclass
 class TrackerParams:
-    max_speed: float = 1.0            # m/s (scaled by l_s / 3 for large scenes)
-    max_acceleration: float = 1.0     # m/s^2 (likewise)
+    max_speed: float = 0.0            # m/s; 0: the scene's (1 m/s x scene scale, at most 8)
+    max_acceleration: float = 0.0     # m/s^2; 0: the scene's (1 m/s^2 x scene scale, at most 4)
     max_yaw_rate: float = 1.0         # rad/s
     hold_time: float = 0.5            # s at each view once captured
     view_timeout: float = 6.0         # s waiting for a capture before the view is missed
@@ -20,9 +20,9 @@ class TrackerParams:
 
 @dataclasses.dataclass
 class CaptureParams:
-    position: float = 0.1             # m (scaled with the scene like the tracker)
+    position: float = 0.0             # m; 0: the scene's (0.1 m x scene scale)
     yaw_deg: float = 3.0
-    speed: float = 0.1                # m/s (scaled likewise)
+    speed: float = 0.0                # m/s; 0: the scene's (0.1 m/s x scene scale)
 
 
 @dataclasses.dataclass
@@ -91,6 +91,50 @@ class Scenario:
     evaluation: EvaluationParams = dataclasses.field(default_factory=EvaluationParams)
 
 
+def scene_scale(scene) -> float:
+    """How much larger than the cabin a scene is flown: its sampling radius l_s over the
+    cabin's 3 m (at least 1)."""
+    return max(1.0, scene.config.planning.l_s / 3.0)
+
+
+def scene_motion_defaults(scene) -> dict:
+    """The tracker limits and capture tolerances a scene is flown with unless a scenario
+    sets them: the cabin's 1 m/s, 1 m/s^2, 0.1 m and 0.1 m/s, scaled with the scene (speed
+    at most 8x, acceleration at most 4x)."""
+    k = scene_scale(scene)
+    return {"tracker.max_speed": 1.0 * min(k, 8.0), "tracker.max_acceleration": 1.0 * min(k, 4.0),
+            "capture.position": 0.1 * k, "capture.speed": 0.1 * k}
+
+
+def resolve_scenario(s: Scenario, scene) -> Scenario:
+    """A copy of ``s`` with every value left to the scene or the machine written out: the
+    scenario that runs, recorded in ``metrics.json`` (re-running it reproduces the mission:
+    resolving a resolved scenario changes nothing).  Fields at 0 / "" / "auto" become: the
+    view budget and depth-noise preset of the scene, the tracker limits and capture
+    tolerances of :func:`scene_motion_defaults`, the NeRF mesh resolution l_res / 5, all
+    cores for torch, and cuda where available for ``device``."""
+    import copy
+    import os
+
+    r = copy.deepcopy(s)
+    if r.view_budget == 0:
+        r.view_budget = scene.config.view_budget
+    if not r.depth_noise:
+        r.depth_noise = scene.config.depth_noise
+    for field, value in scene_motion_defaults(scene).items():
+        if get_field(r, field) == 0:
+            set_field(r, field, value)
+    if r.evaluation.mesh_resolution == 0:
+        r.evaluation.mesh_resolution = scene.config.planning.l_res / 5.0
+    if r.torch_threads == 0:
+        r.torch_threads = max(1, os.cpu_count() or 1)
+    if r.device == "auto":
+        import torch
+
+        r.device = "cuda" if torch.cuda.is_available() else "cpu"
+    return r
+
+
 def make_quick(s: Scenario) -> Scenario:
     """``gainfield mission --quick``: the same mission, small and fast to try things
     (100 x 100 images, short training, 30 candidate locations, 8 test views, 20k surface
@@ -131,14 +175,14 @@ RULES = [
     ("sim_time_limit", _positive, "> 0 simulated seconds", 0.0),
     ("torch_threads", _non_negative, ">= 0 (0: all cores)", -2),
     ("device", lambda x: x in ("auto", "cpu", "cuda"), "auto, cpu or cuda", "gpu"),
-    ("tracker.max_speed", _positive, "> 0 m/s", 0.0),
-    ("tracker.max_acceleration", _positive, "> 0 m/s^2", -1.0),
+    ("tracker.max_speed", _non_negative, ">= 0 m/s (0: the scene's)", -1.0),
+    ("tracker.max_acceleration", _non_negative, ">= 0 m/s^2 (0: the scene's)", -1.0),
     ("tracker.max_yaw_rate", _positive, "> 0 rad/s", 0.0),
     ("tracker.hold_time", _non_negative, ">= 0 s", -0.5),
     ("tracker.view_timeout", _positive, "> 0 s", 0.0),
-    ("capture.position", _positive, "> 0 m", 0.0),
+    ("capture.position", _non_negative, ">= 0 m (0: the scene's)", -0.1),
     ("capture.yaw_deg", _positive, "> 0 degrees", -3.0),
-    ("capture.speed", _positive, "> 0 m/s", 0.0),
+    ("capture.speed", _non_negative, ">= 0 m/s (0: the scene's)", -0.1),
     ("nerf.period", _positive, "> 0 simulated seconds", 0.0),
     ("nerf.iterations", _non_negative, ">= 0", -1),
     ("nerf.final_iterations", _non_negative, ">= 0", -5),

@@ -84,3 +84,26 @@ def test_ctrl_c_exits_130_and_keeps_what_was_captured(tmp_path, monkeypatch, cap
     assert "evaluation" not in saved and "final_training_s" not in saved["wall_time_s"]
     assert (out / "trajectory.csv").exists() and (out / "replay.html").exists()
     assert (out / "nerf" / "nerf.pt").exists(), "the model is kept: gainfield evaluate can score it"
+
+
+def test_the_scenario_that_runs_is_written_out_and_is_a_fixed_point():
+    """resolve_scenario writes every value left to the scene or machine; a value the user
+    set is used as given (no hidden scaling); resolving again changes nothing."""
+    from gainfield.diagrams.scenario import resolve_scenario
+    from gainfield.scene import load_scene
+
+    alexander = load_scene("alexander")
+    k = alexander.config.planning.l_s / 3.0
+    r = resolve_scenario(Scenario(scene="alexander", device="cpu"), alexander)
+    assert r.tracker.max_speed == pytest.approx(min(k, 8.0)) and r.tracker.max_acceleration == pytest.approx(4.0)
+    assert r.capture.position == pytest.approx(0.1 * k) and r.capture.speed == pytest.approx(0.1 * k)
+    assert r.view_budget == alexander.config.view_budget and r.depth_noise == alexander.config.depth_noise
+    assert r.evaluation.mesh_resolution == pytest.approx(alexander.config.planning.l_res / 5.0)
+    assert r.torch_threads >= 1 and r.device == "cpu"
+    assert resolve_scenario(r, alexander) == r
+    mine = Scenario(scene="alexander")
+    mine.tracker.max_speed = 2.0
+    assert resolve_scenario(mine, alexander).tracker.max_speed == 2.0
+    assert mine.tracker.max_speed == 2.0 and mine.capture.position == 0.0, "the input is not changed"
+    cabin = resolve_scenario(Scenario(), load_scene("cabin"))
+    assert cabin.tracker.max_speed == 1.0 and cabin.capture.position == pytest.approx(0.1)

@@ -86,8 +86,12 @@ def test_tiny_mission_completes_and_writes_every_result(two_runs, cabin):
     # same protocol: on the same views and model the curve's last point is the final figure
     # (the tiny camera has fewer pixels than per_step_pixels, so both score whole images)
     assert last["psnr"] == pytest.approx(ev["psnr_per_step_subset"], abs=1e-9)
-    # the scenario recorded is what ran
+    # the scenario recorded is what ran: every derived value written out
     assert m_planner_rays(out) == result["scenario"]["planner"]["uncertainty_rays"]
+    ran = result["scenario"]
+    assert ran["view_budget"] == 7 and ran["device"] == "cpu" and ran["depth_noise"]
+    assert ran["tracker"]["max_speed"] == 1.0 and ran["capture"]["position"] == pytest.approx(0.1)
+    assert ran["evaluation"]["mesh_resolution"] == 0.1 and ran["torch_threads"] == 2
     # Clear of the surfaces along the whole flight, not only at waypoints.
     traj = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert np.min(cabin.distance_to_surface(traj[:, 1:])) > 0.3
