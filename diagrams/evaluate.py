@@ -75,6 +75,9 @@ def load_run(run: str | Path, test_views: int | None = None, mesh_method: str | 
     if not keyframes:
         raise EvaluateError(f"{run}/keyframes: no keyframes")
     nerf = Nerf.load(run / "nerf", *field_box(scene))
+    if not nerf.keyframes:  # a mission stores them once, in keyframes/: train on them too
+        for kf in keyframes:
+            nerf.add_keyframe(kf)
     volume = make_volume_factory(scene)()
     for kf in keyframes:
         volume.integrate(kf.depth, kf.camera(), kf.X_WC)
