@@ -33,7 +33,10 @@ class NerfParams:
 
     period: float = 1.0
     iterations: int = 10
-    final_iterations: int = 500
+    # Chosen on validation views (benchmarks/schedule_benchmark.py on the cabin V6 seed 0
+    # run, 24 views): +0 / 500 / 1000 / 2000 after the 500 it had gave 24.30 / 24.52 / 24.64 /
+    # 24.78 dB and Acc 2.15 / 2.12 / 1.91 / 1.70 cm, at 55 ms a step on 2 cores.
+    final_iterations: int = 2500
     rays_per_step: int = 1024
     resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
     channels: int = 8
