@@ -42,7 +42,7 @@ def _cmd_mission(args) -> int:
     from gainfield.diagrams.mission import run_mission
     from gainfield.diagrams.scenario import load_scenario
 
-    s = load_scenario(args.scenario)
+    s = load_scenario(args.scenario, name=args.scenario_name, text=args.scenario_text)
     for field, value in (("scene", args.scene), ("variant", args.variant), ("seed", args.seed),
                          ("view_budget", args.views), ("image_scale", args.image_scale),
                          ("sim_time_limit", args.time_limit), ("device", args.device),
@@ -172,7 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     mission.add_argument("--out", default=None,
                          help="results folder (default runs/<scene>-<variant>-seed<seed>)")
     mission.add_argument("--scenario", default=None,
-                         help="scenario YAML (fields of gainfield.diagrams.scenario.Scenario)")
+                         help="scenario YAML (fields of gainfield.diagrams.scenario.Scenario; with "
+                              "--scenario-name, a YAML of named scenarios)")
+    mission.add_argument("--scenario-name", default=None,
+                         help="the scenario of that name in --scenario, or a built-in one (default, quick)")
+    mission.add_argument("--scenario-text", default=None,
+                         help="YAML of scenario fields applied last, e.g. '{nerf: {final_iterations: 1000}}'")
     mission.add_argument("--scene-overrides", default=None, help="YAML of scene fields to override")
     mission.add_argument("--views", type=int, default=None, help="view budget (default: the scene's)")
     mission.add_argument("--image-scale", type=float, default=None,

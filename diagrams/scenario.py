@@ -153,13 +153,27 @@ def make_quick(s: Scenario) -> Scenario:
     return s
 
 
-def load_scenario(filename=None, defaults: Scenario | None = None) -> Scenario:
-    from gainfield.config_io import load_typed
+BUILT_IN = {"default": lambda s: s, "quick": make_quick}
+
+
+def load_scenario(filename=None, defaults: Scenario | None = None, name: str | None = None,
+                  text: str | None = None) -> Scenario:
+    """The scenario of ``filename`` (a YAML of Scenario fields; with ``name``, a YAML of named
+    scenarios and the one called ``name``; with no file, ``name`` picks a built-in one:
+    "default" or "quick"), then the YAML ``text`` applied on top (``--scenario-text``)."""
+    from gainfield.config_io import ConfigError, load_typed, load_typed_text
 
     base = defaults if defaults is not None else Scenario()
-    if filename is None:
-        return base
-    return load_typed(Scenario, filename, defaults=base)
+    if filename is not None:
+        base = load_typed(Scenario, filename, defaults=base, key=name)
+    elif name is not None:
+        if name not in BUILT_IN:
+            raise ConfigError(f"--scenario-name: no built-in scenario '{name}'; expected one of "
+                              f"{sorted(BUILT_IN)} (or give --scenario FILE of named scenarios)")
+        base = BUILT_IN[name](base)
+    if text:
+        base = load_typed_text(Scenario, text, defaults=base, source="--scenario-text")
+    return base
 
 
 # Field rules beyond their types (which load_scenario checks): (dotted field, test,

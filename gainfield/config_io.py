@@ -44,29 +44,46 @@ def _find_bad_field(schema, data: dict, prefix: str = "") -> tuple[str, str] | N
     return None
 
 
-def load_typed(schema, filename: str | Path, defaults=None):
-    """Loads ``filename`` into the dataclass ``schema`` (fields absent keep ``defaults``)."""
-    from pydrake.common.yaml import yaml_load_typed
-
+def load_typed(schema, filename: str | Path, defaults=None, key: str | None = None):
+    """Loads ``filename`` into the dataclass ``schema`` (fields absent keep ``defaults``).
+    With ``key``, the file maps names to such documents and the one named ``key`` is loaded
+    (as Drake's hardware_sim loads one of several scenarios from one file)."""
     filename = Path(filename)
     if not filename.exists():
         raise ConfigError(f"{filename}: no such file")
     text = filename.read_text()
+    if key is not None:
+        data = _parse(text, str(filename))
+        if key not in data:
+            raise ConfigError(f"{filename}: no scenario named '{key}'; it names {sorted(data)}")
+        return load_typed_text(schema, yaml.safe_dump(data[key] or {}), defaults, f"{filename}[{key}]")
+    return load_typed_text(schema, text, defaults, str(filename))
+
+
+def _parse(text: str, source: str) -> dict:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{filename}: not valid YAML ({e})") from e
+        raise ConfigError(f"{source}: not valid YAML ({e})") from e
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{filename}: expected a mapping of fields at the top level, "
+        raise ConfigError(f"{source}: expected a mapping of fields at the top level, "
                           f"got {type(data).__name__}")
+    return data
+
+
+def load_typed_text(schema, text: str, defaults=None, source: str = "text"):
+    """Loads a YAML document ``text`` into ``schema``; errors name ``source`` and the field."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    data = _parse(text, source)
     try:
-        return yaml_load_typed(schema=schema, data=text if text.strip() else "{}",
+        return yaml_load_typed(schema=schema, data=yaml.safe_dump(data) if data else "{}",
                                defaults=defaults if defaults is not None else schema())
     except Exception as e:  # noqa: BLE001 - Drake raises RuntimeError/ValueError/TypeError
         found = _find_bad_field(schema, data)
         if found is not None:
             field, why = found
-            raise ConfigError(f"{filename}: field '{field}': {why}") from e
-        raise ConfigError(f"{filename}: {e}") from e
+            raise ConfigError(f"{source}: field '{field}': {why}") from e
+        raise ConfigError(f"{source}: {e}") from e

@@ -107,3 +107,23 @@ def test_the_scenario_that_runs_is_written_out_and_is_a_fixed_point():
     assert mine.tracker.max_speed == 2.0 and mine.capture.position == 0.0, "the input is not changed"
     cabin = resolve_scenario(Scenario(), load_scene("cabin"))
     assert cabin.tracker.max_speed == 1.0 and cabin.capture.position == pytest.approx(0.1)
+
+
+def test_named_scenarios_and_scenario_text(tmp_path):
+    """hardware_sim's pattern: one YAML of named scenarios, a name to pick one (built-in:
+    default, quick), and YAML text applied last; errors name the source and the field."""
+    from gainfield.diagrams.scenario import load_scenario, make_quick
+
+    named = tmp_path / "named.yaml"
+    named.write_text("small: {view_budget: 9, nerf: {iterations: 3}}\nbig: {view_budget: 50}\n")
+    s = load_scenario(named, name="small", text="{nerf: {final_iterations: 77}, seed: 4}")
+    assert (s.view_budget, s.nerf.iterations, s.nerf.final_iterations, s.seed) == (9, 3, 77, 4)
+    assert load_scenario(name="quick") == make_quick(Scenario())
+    with pytest.raises(ConfigError, match=r"named.yaml: no scenario named 'tiny'"):
+        load_scenario(named, name="tiny")
+    with pytest.raises(ConfigError, match=r"--scenario-text: field 'nerf.iteratons'"):
+        load_scenario(text="{nerf: {iteratons: 3}}")
+    with pytest.raises(ConfigError, match="no built-in scenario 'huge'"):
+        load_scenario(name="huge")
+    assert main(["mission", "--scenario-text", "{planner: {n_loc: -1}}", "--no-progress",
+                 "--out", str(tmp_path / "o")]) == 2
