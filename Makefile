@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 mission: $(STAMP)
-	$(VENV)/bin/gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6-seed0
+	$(VENV)/bin/gainfield mission --scene cabin --variant V6 --seed 0 --out runs/cabin-v6-seed0 --overwrite
 
 demo: $(STAMP)
 	$(VENV)/bin/gainfield demo --scene cabin --out runs/demo

@@ -85,7 +85,7 @@ def main():
         s = Scenario(scene=args.scene, variant=args.variant, seed=args.seed, device="cpu")
         s.evaluation.test_views = args.test_views
         s.evaluation.per_step = False
-        r = run_mission(s, out / name, progress=False)
+        r = run_mission(s, out / name, progress=False, overwrite=True)
         print(f"run {name}: {r['status']}, {len(r['steps'])} steps, {r['views_captured']} views, "
               f"{r['path_length_m']:.3f} m, wall {r['wall_time_total_s']:.0f} s", flush=True)
     diffs = compare(out / "a", out / "b")

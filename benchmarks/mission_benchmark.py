@@ -41,7 +41,8 @@ def main():
             s = Scenario(scene=scene, variant=v, seed=args.seed)
             s.evaluation.test_views = args.test_views
             s.evaluation.per_step = not args.no_per_step
-            r = run_mission(s, f"{args.out}/{scene}-{v.lower()}-seed{args.seed}", progress=False)
+            r = run_mission(s, f"{args.out}/{scene}-{v.lower()}-seed{args.seed}", progress=False,
+                            overwrite=True)
             rows.append((scene, v, r, r.get("evaluation", {})))
             print(json.dumps({"scene": scene, "variant": v, "status": r["status"],
                               "wall_time_s": r["wall_time_s"], "wall_time_total_s": r["wall_time_total_s"]},

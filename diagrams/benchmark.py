@@ -150,7 +150,7 @@ def _mission_task(scenario, folder: str) -> dict:
     """One mission in a Ray worker; returns its headline figures."""
     from gainfield.diagrams.mission import run_mission
 
-    r = run_mission(scenario, folder, progress=False)
+    r = run_mission(scenario, folder, progress=False, overwrite=True)  # a failed attempt's leftovers
     ev = r.get("evaluation", {})
     return {"status": r["status"], "error": r.get("error"), "psnr": ev.get("psnr"),
             "completion_ratio": ev.get("completion_ratio"), "path_length_m": r["path_length_m"],

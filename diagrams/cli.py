@@ -50,11 +50,12 @@ def _cmd_mission(args) -> int:
         if value is not None:
             setattr(s, field, value)
     if args.quick:
-        from gainfield.diagrams.scenario import make_quick
+        from gainfield.diagrams.scenario import make_quick, validate
 
+        validate(s, "the command line")  # before --quick narrows values (--image-scale 100 is an error)
         make_quick(s)
     out = args.out or f"runs/{s.scene if '/' not in s.scene else 'scene'}-{s.variant.lower()}-seed{s.seed}"
-    result = run_mission(s, out, live=args.live, progress=not args.no_progress)
+    result = run_mission(s, out, live=args.live, progress=not args.no_progress, overwrite=args.overwrite)
     ev = result.get("evaluation", {})
     summary = {k: result.get(k) for k in ("status", "views_captured", "path_length_m",
                                           "simulated_time_s", "T_GP_s", "min_clearance_m",
@@ -187,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="torch device for the NeRF (default auto)")
     mission.add_argument("--quick", action="store_true",
                          help="a small, fast mission (100 x 100 images, short training) to try things")
+    mission.add_argument("--overwrite", action="store_true",
+                         help="replace what --out holds (a non-empty results folder is refused otherwise)")
     mission.add_argument("--live", action="store_true", help="serve Meshcat live and print its URL")
     mission.add_argument("--no-progress", action="store_true", help="no progress bar")
     mission.set_defaults(func=_cmd_mission)
@@ -242,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.threads is not None and args.threads < 1:
+        print(f"gainfield: error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+        return 2
     _set_threads(args.threads)
     from gainfield.config_io import ConfigError
     from gainfield.diagrams.evaluate import EvaluateError

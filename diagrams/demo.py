@@ -62,9 +62,19 @@ def scaled_limits(scene: Scene) -> TrackerLimits:
 def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: int = 8,
              seed: int = 0, image_scale: float = 1.0, live: bool = False,
              time_limit: float | None = None, progress: bool = True) -> dict:
+    from gainfield.config_io import ConfigError
+
+    if views < 1:
+        raise ConfigError(f"demo: --views must be >= 1, got {views}")
+    if not 0 < image_scale <= 1:
+        raise ConfigError(f"demo: --image-scale must be in (0, 1], got {image_scale}")
+    if seed < 0:
+        raise ConfigError(f"demo: --seed must be >= 0, got {seed}")
+    scene = load_scene(scene_name)  # a bad scene: nothing written
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"results folder {out}: is a file, not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    scene = load_scene(scene_name)
     camera = scene.camera_model().scaled(image_scale) if image_scale != 1.0 else None
     meshcat = make_meshcat(live)
     frame_scene(meshcat, scene)

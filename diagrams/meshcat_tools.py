@@ -11,7 +11,18 @@ def make_meshcat(live: bool = False, port: int | None = None) -> Meshcat:
     """A Meshcat server on localhost.  Port 0 (an ephemeral port) unless ``live`` asks for
     the usual 7000-7099 range, where a browser is expected; the URL is printed then."""
     params = MeshcatParams(host="localhost", port=port if port is not None else (None if live else 0))
-    meshcat = Meshcat(params)
+    if live:
+        meshcat = Meshcat(params)
+    else:  # only for the replay: Drake's "Meshcat listening ..." line would mislead
+        import logging
+
+        drake_log = logging.getLogger("drake")  # pydrake forwards its log to Python's
+        previous = drake_log.level
+        drake_log.setLevel(logging.WARNING)
+        try:
+            meshcat = Meshcat(params)
+        finally:
+            drake_log.setLevel(previous)
     if live:
         print(f"Meshcat is live at {meshcat.web_url()}")
     return meshcat

@@ -139,14 +139,82 @@ def _seed_everything(seed: int, threads: int) -> None:
     torch.set_num_threads(n)
 
 
-def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool = True) -> dict:
-    """Runs a mission and writes its results folder; returns the metrics dict."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def prepare_results_folder(out: Path, overwrite: bool = False) -> None:
+    """Refuses a results folder that holds anything (a second mission would mix its frames
+    with the first's) unless ``overwrite``, which empties it first; a path that is a file
+    or cannot be created is an error that names it."""
+    import shutil
+
+    from gainfield.config_io import ConfigError
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"results folder {out}: is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ConfigError(f"results folder {out} is not empty (a previous run?); give another "
+                              f"--out, or --overwrite to replace what is there")
+        for child in out.iterdir():
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"results folder {out}: cannot be created ({e.strerror})") from e
+
+
+def _write_running(out: Path, m: "Mission", stage: str, **extra) -> None:
+    """metrics.json while the mission runs: status "running" and the stage reached, so a
+    killed run says how far it got."""
+    record = {"status": "running", "stage": stage, "scene": m.scene.name, "variant": m.scenario.variant,
+              "seed": m.scenario.seed, "views_captured": len(m.stack.log), **extra,
+              "scenario": dataclasses.asdict(m.scenario), "versions": _versions()}
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2, default=float))
+    tmp.replace(out / "metrics.json")
+
+
+class _TerminateAsInterrupt:
+    """SIGTERM (``timeout``, a scheduler, Ray) handled like Ctrl-C while a mission runs, so
+    what it captured is written; only in the main thread, where Python allows handlers."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                raise KeyboardInterrupt
+
+            self._old = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+        return False
+
+
+def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool = True,
+                overwrite: bool = False) -> dict:
+    """Runs a mission and writes its results folder; returns the metrics dict.  The
+    scenario is validated (and the scene loaded) before anything is written; a folder that
+    holds anything is refused unless ``overwrite``."""
+    with _TerminateAsInterrupt():
+        return _run_mission(s, Path(out), live, progress, overwrite)
+
+
+def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: bool) -> dict:
+    validate(s)
+    load_scene(s.scene, overrides=s.scene_overrides or None)  # a bad scene: nothing written
+    prepare_results_folder(out, overwrite)
     _seed_everything(s.seed, s.torch_threads)
     meshcat = make_meshcat(live)
     m = build_mission(s, meshcat)
     frame_scene(meshcat, m.scene)
+    _write_running(out, m, "flight")
+    saved_keyframes = 0
     simulator = Simulator(m.diagram)
     context = simulator.get_mutable_context()
     m.stack.plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(m.scene))
@@ -179,6 +247,11 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
                     and steps % max(1, s.evaluation.per_step_every) == 0):
                 m.per_step.append(_step_evaluation(m, steps))
                 evaluated_steps = steps
+            if len(m.stack.log) > saved_keyframes:  # on disk as captured: a killed run keeps them
+                for kf in m.stack.log.keyframes[saved_keyframes:]:
+                    kf.save(out / "keyframes")
+                saved_keyframes = len(m.stack.log)
+                _write_running(out, m, "flight", simulated_time_s=context.get_time())
             plan = plan_port.Eval(m.planner.GetMyContextFromRoot(context))
             done = prog_port.Eval(m.stack.tracker.GetMyContextFromRoot(context))[2] > 0.5
             bar(len(m.stack.log), context.get_time(), len(m.planner.results), plan.status)
@@ -198,7 +271,7 @@ def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool
     m.stack.trace.finish(sim_time)
     for k in range(drawn, len(m.planner.results)):
         _draw_step(meshcat, m, k, sim_time)
-    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat)
+    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat, saved_keyframes)
     if progress:
         print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
     return results
@@ -318,9 +391,9 @@ def _evaluate(m: Mission, out: Path) -> dict:
 
 
 def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, flight_wall: float,
-                   meshcat) -> dict:
+                   meshcat, saved_keyframes: int = 0) -> dict:
     s = m.scenario
-    for kf in m.stack.log.keyframes:
+    for kf in m.stack.log.keyframes[saved_keyframes:]:
         kf.save(out / "keyframes")
     traj = m.stack.trace.trajectory()
     np.savetxt(out / "trajectory.csv", traj, delimiter=",", header="t,x,y,z", comments="", fmt="%.5f")
@@ -340,7 +413,11 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
               "tsdf_integration_ms_mean": float(np.mean(m.mapper.integration_ms)) if m.mapper.integration_ms else None,
               "error": error, "scenario": dataclasses.asdict(s),
               "versions": _versions()}
-    (out / "metrics.json").write_text(json.dumps(result, indent=2, default=float))
+    # While the final training and evaluation run, metrics.json says so (a kill then leaves
+    # "running" with its stage and the flight's status, not a finished-looking record).
+    (out / "metrics.json").write_text(json.dumps({**result, "status": "running",
+                                                  "stage": "final training and evaluation",
+                                                  "flight_status": status}, indent=2, default=float))
     # The flight loop's wall time includes the NeRF training and the per-step evaluation
     # done during it (listed apart, not added again to the total).
     in_flight = {"nerf_training_in_flight_s": m.trainer.train_seconds,

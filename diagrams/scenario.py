@@ -187,6 +187,7 @@ def _non_negative(x):
 
 
 RULES = [
+    ("seed", lambda x: 0 <= x < 2**32, "in [0, 2^32)", -1),
     ("view_budget", _non_negative, ">= 0 (0: the scene's)", -1),
     ("image_scale", lambda x: 0 < x <= 1, "in (0, 1]", 1.5),
     ("sim_time_limit", _positive, "> 0 simulated seconds", 0.0),
@@ -260,3 +261,9 @@ def validate(s: Scenario, source: str = "scenario") -> None:
         value = get_field(s, field)
         if not ok(value):
             raise ConfigError(f"{source}: field '{field}' must be {expected}, got {value!r}")
+    if s.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"{source}: field 'device' is 'cuda' but torch sees no CUDA device here "
+                              f"(torch {torch.__version__}); use 'cpu' or 'auto'")

@@ -127,3 +127,101 @@ def test_named_scenarios_and_scenario_text(tmp_path):
         load_scenario(name="huge")
     assert main(["mission", "--scenario-text", "{planner: {n_loc: -1}}", "--no-progress",
                  "--out", str(tmp_path / "o")]) == 2
+
+
+BAD_INPUTS = [
+    (["mission", "--seed", "-1"], "field 'seed'"),
+    (["mission", "--seed", "123456789012345678901"], "field 'seed'"),
+    (["mission", "--time-limit", "nan"], "field 'sim_time_limit'"),
+    (["mission", "--quick", "--image-scale", "100"], "field 'image_scale'"),
+    (["mission", "--views", "-2"], "field 'view_budget'"),
+    (["--threads", "-1", "scenes"], "--threads must be >= 1"),
+    (["demo", "--views", "0"], "--views must be >= 1"),
+    (["demo", "--views", "-3", "--image-scale", "-1"], "--views must be >= 1"),
+    (["demo", "--image-scale", "-1"], "--image-scale must be in (0, 1]"),
+]
+
+
+@pytest.mark.parametrize("argv,message", BAD_INPUTS)
+def test_bad_values_exit_2_with_a_message_and_write_nothing(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    if argv[0] in ("mission", "demo"):
+        argv = argv + ["--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gainfield: error:") and message in err and "Traceback" not in err
+    assert not out.exists(), "validated before any folder is made"
+
+
+def test_cuda_without_cuda_and_an_out_that_is_a_file_are_input_errors(tmp_path, capsys):
+    import torch
+
+    if not torch.cuda.is_available():
+        assert main(["mission", "--device", "cuda", "--out", str(tmp_path / "o")]) == 2
+        assert "no CUDA device" in capsys.readouterr().err
+    a_file = tmp_path / "results"
+    a_file.write_text("mine")
+    assert main(["mission", "--scenario", str(_scenario_file(tmp_path)), "--out", str(a_file),
+                 "--no-progress"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err and a_file.read_text() == "mine"
+
+
+def test_a_used_results_folder_is_refused_unless_overwrite(tmp_path, capfd):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("an earlier run's")
+    args = ["--threads", "2", "mission", "--scenario", str(_scenario_file(tmp_path)), "--out", str(out),
+            "--no-progress"]
+    assert main(args) == 2
+    assert "is not empty" in capfd.readouterr().err and (out / "notes.txt").exists()
+    assert main(args + ["--overwrite"]) == 0
+    printed = capfd.readouterr()
+    assert not (out / "notes.txt").exists() and (out / "metrics.json").exists()
+    assert "Meshcat listening" not in printed.out + printed.err, "no Meshcat line without --live"
+
+
+def _start(tmp_path, out):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-m", "gainfield.diagrams.cli", "--threads", "1", "mission",
+                             "--scenario", str(_scenario_file(tmp_path)), "--out", str(out), "--no-progress",
+                             "--scenario-text", "{sim_time_limit: 600, view_budget: 40}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_keyframes(out, proc, n=3, timeout=120):
+    import time
+
+    t = time.time()
+    while time.time() - t < timeout and proc.poll() is None:
+        if len(list((out / "keyframes").glob("rgb_*.png"))) >= n:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_a_killed_mission_keeps_its_keyframes_and_says_how_far_it_got(tmp_path):
+    """SIGKILL mid-flight (nothing can be caught): the keyframes are on disk as captured and
+    metrics.json says "running" at the flight stage; SIGTERM is handled like Ctrl-C: rc 130,
+    status "interrupted", everything captured written."""
+    import signal
+
+    killed = tmp_path / "killed"
+    proc = _start(tmp_path, killed)
+    assert _wait_for_keyframes(killed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    saved = json.loads((killed / "metrics.json").read_text())
+    assert saved["status"] == "running" and saved["stage"] == "flight"
+    assert saved["views_captured"] >= 1 and (killed / "keyframes" / "rgb_0000.png").exists()
+
+    termed = tmp_path / "termed"
+    proc = _start(tmp_path, termed)
+    assert _wait_for_keyframes(termed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 130
+    saved = json.loads((termed / "metrics.json").read_text())
+    assert saved["status"] == "interrupted" and saved["views_captured"] >= 3
+    assert len(list((termed / "keyframes").glob("rgb_*.png"))) == saved["views_captured"]
+    assert (termed / "replay.html").exists()
