@@ -209,18 +209,25 @@ def test_a_killed_mission_keeps_its_keyframes_and_says_how_far_it_got(tmp_path):
 
     killed = tmp_path / "killed"
     proc = _start(tmp_path, killed)
-    assert _wait_for_keyframes(killed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    try:
+        assert _wait_for_keyframes(killed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
     saved = json.loads((killed / "metrics.json").read_text())
     assert saved["status"] == "running" and saved["stage"] == "flight"
     assert saved["views_captured"] >= 1 and (killed / "keyframes" / "rgb_0000.png").exists()
 
     termed = tmp_path / "termed"
     proc = _start(tmp_path, termed)
-    assert _wait_for_keyframes(termed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 130
+    try:
+        assert _wait_for_keyframes(termed, proc), proc.stderr.read() if proc.poll() is not None else "timeout"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
     saved = json.loads((termed / "metrics.json").read_text())
     assert saved["status"] == "interrupted" and saved["views_captured"] >= 3
     assert len(list((termed / "keyframes").glob("rgb_*.png"))) == saved["views_captured"]
