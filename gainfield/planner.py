@@ -384,7 +384,10 @@ class GainFieldPlanner:
             positions = (self.rng.random() + np.arange(len(w))) / len(w)
             idx = np.minimum(np.searchsorted(np.cumsum(w), positions), len(w) - 1)
             moved = locs[idx] + self.rng.normal(0, cfg.l_s / 6.0, size=locs.shape)
-            ok = vol.free_at(moved, cfg.inflation) & (np.linalg.norm(moved - p_s, axis=1) <= radius)
+            # A moved sample stays free, within the radius and inside the flight volume (before,
+            # samples could drift below its floor: a --quick V5 cabin mission flew into the ground).
+            ok = (vol.free_at(moved, cfg.inflation) & (np.linalg.norm(moved - p_s, axis=1) <= radius)
+                  & _in_bounds(moved, self.lo, self.hi))
             locs = np.where(ok[:, None], moved, locs[idx])
             views = [self._lookat_view(p) for p in locs]
         g = self.view_gains(vol, nerf, views)

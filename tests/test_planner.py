@@ -124,6 +124,19 @@ def test_sampled_locations_are_empty_and_within_radius():
     assert vol.free_at(locs, planner.cfg.inflation).all()
 
 
+def test_smc_candidates_stay_inside_the_flight_volume():
+    """NeurAR's SMC moves samples by Gaussian steps: they must stay in the flight volume
+    (a sample that drifted below its floor once led a V5 mission into the ground)."""
+    vol = hand_map()
+    planner = GainFieldPlanner(cfg(n_loc=60, l_s=1.5, uncertainty_rays=20, filter=False),
+                               CameraModel(20, 20, math.radians(60)), [-2.0, -2.0, 0.8],
+                               [2.0, 2.0, 2.5], [0.0, 0.0, 1.0], 6.0)
+    for p_s in ([0.0, 0.0, 0.85], [1.9, -1.9, 2.45]):   # at the floor, in a top corner
+        locs, views, _ = planner.smc_locations(vol, _FakeNerf(), np.array(p_s))
+        assert len(locs) == 60
+        assert np.all(locs >= planner.lo - 1e-9) and np.all(locs <= planner.hi + 1e-9), locs.min(axis=0)
+
+
 def test_all_occupied_map_reports_no_candidate_views():
     """No free voxel anywhere: the sampler widens to the whole volume, then gives up with
     a status (it returns at all: no unbounded retry loop).  Its speed is a benchmark's."""
