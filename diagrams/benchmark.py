@@ -280,7 +280,9 @@ def aggregate(g: Grid) -> list[dict]:
                 vals = [v for v in vals if v is not None]
                 mean, ci = t_interval(vals)
                 figures[key] = {"mean": mean, "ci95": ci, "n": len(vals), "values": vals}
+            statuses = {f"seed{k}": r["status"] for k, r in runs}
             rows.append({"scene": scene_label(sc), "method": m, "seeds": [k for k, _ in runs],
+                         "statuses": statuses,
                          "seeds_finished": len(runs), "seeds_total": len(g.seeds),
                          "figures": figures, "paper": paper_figures(scene_label(sc), m)})
     return rows
@@ -339,6 +341,11 @@ def write_table(g: Grid, rows: list[dict]) -> None:
                 cells.append(c)
             lines.append(f"| {r['method']} | {r['seeds_finished']}/{r['seeds_total']} | " + " | ".join(cells) + " |")
         lines.append("")
+        odd = [f"{r['method']}/{seed}: {st}" for r in srows for seed, st in r["statuses"].items()
+               if st != "view budget captured"]
+        if odd:
+            lines.append("Runs that did not capture their view budget (their figures are in the "
+                         "means): " + "; ".join(odd) + ".")
         for key, label in (("psnr", "PSNR"), ("completion_ratio", "C.R.")):
             sep = _separated(srows, key)
             if sep:
@@ -379,10 +386,10 @@ def write_plots(g: Grid, rows: list[dict]) -> None:
             xs = np.linspace(lo, hi, 20)
             ys = np.array([np.interp(xs, c[:, 0], c[:, 1]) for c in curves])
             mean = ys.mean(axis=0)
-            ax.plot(xs, mean, label=f"{m} ({len(curves)})")
+            line, = ax.plot(xs, mean, label=f"{m} ({len(curves)})")
             if len(curves) > 1:
                 half = student.ppf(0.975, len(curves) - 1) * ys.std(axis=0, ddof=1) / math.sqrt(len(curves))
-                ax.fill_between(xs, mean - half, mean + half, alpha=0.2)
+                ax.fill_between(xs, mean - half, mean + half, alpha=0.2, color=line.get_color())
         _label(ax, sc, "views captured", "PSNR dB (per-step record)")
     _save(plt, fig, out / "quality_vs_views.png")
     fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4), squeeze=False)

@@ -90,7 +90,7 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_benchmark(args) -> int:
-    from gainfield.diagrams.benchmark import Grid, aggregate, load_grid, run_grid, write_table
+    from gainfield.diagrams.benchmark import Grid, aggregate, load_grid, run_grid, write_plots, write_table
 
     g = load_grid(args.grid) if args.grid else Grid()
     for field in ("scenes", "methods", "seeds", "out", "scenario", "address"):
@@ -104,6 +104,7 @@ def _cmd_benchmark(args) -> int:
     if args.table_only:
         rows = aggregate(g)
         write_table(g, rows)
+        write_plots(g, rows)
         print(f"table: {g.out}/table.md")
         return 0
     result = run_grid(g, progress=not args.no_progress)

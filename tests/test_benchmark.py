@@ -66,6 +66,7 @@ def test_table_agrees_with_each_runs_metrics(grid_run):
     assert rows["V6"]["paper"]["psnr"] == 28.47 and rows["V5"]["paper"]["T_GP_s"] == 1199
     md = (Path(g.out) / "table.md").read_text()
     assert "| V6 | 2/2 |" in md and "| V5 | 1/2 |" in md and "(28.47)" in md
+    assert rows["V6"]["statuses"] == {"seed0": "view budget captured", "seed1": "view budget captured"}
     assert (Path(g.out) / "table.csv").read_text().count("\n") == 3
     assert (Path(g.out) / "psnr_vs_tgp.png").exists()
 
