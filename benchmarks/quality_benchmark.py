@@ -19,7 +19,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 
 from gainfield.evaluation import t_interval
 from gainfield.paper import paper_figures

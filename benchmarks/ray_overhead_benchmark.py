@@ -9,13 +9,11 @@ of the two agree (they must: each mission is seeded and runs with the same threa
 """
 
 import argparse
-import dataclasses
 import shutil
 import sys
 import time
 from pathlib import Path
 
-import yaml
 
 from gainfield.diagrams.benchmark import Grid, grid_runs, run_grid, scenario_for
 from gainfield.diagrams.mission import run_mission
@@ -23,12 +21,10 @@ from gainfield.diagrams.mission import run_mission
 
 def tiny_yaml(folder: Path) -> Path:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_mission import tiny_scenario
+    from test_mission import write_tiny_scenario  # the test suite's tiny scenario, one definition
 
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / "tiny.yaml"
-    path.write_text(yaml.safe_dump(dataclasses.asdict(tiny_scenario())))
-    return path
+    return write_tiny_scenario(folder)
 
 
 def main():

@@ -261,7 +261,7 @@ def _bar(enabled: bool, total: int, initial: int):
 
 def _value(metrics: dict, key: str, where: str):
     v = (metrics.get("evaluation", {}) if where == "evaluation" else metrics).get(key)
-    return float(v) if isinstance(v, (int, float)) and v is not None and math.isfinite(v) else None
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
 
 
 def aggregate(g: Grid) -> list[dict]:

@@ -31,11 +31,10 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 
 from gainfield import __version__
 from gainfield.control import TrackerLimits
-from gainfield.metrics import mesh_metrics, psnr, ssim
 from gainfield.nerf import Nerf, config_for_scene, field_box
 from gainfield.planner import GainFieldPlanner, PlannerConfig
 from gainfield.scene import Scene, load_scene
-from gainfield.tsdf import TsdfVolume, depth_image
+from gainfield.tsdf import TsdfVolume
 from gainfield.diagrams.flight import add_flight_stack, initial_state
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
 from gainfield.diagrams.scenario import Scenario, resolve_scenario, scene_scale, validate
@@ -199,19 +198,18 @@ class _TerminateAsInterrupt:
 def run_mission(s: Scenario, out: str | Path, live: bool = False, progress: bool = True,
                 overwrite: bool = False) -> dict:
     """Runs a mission and writes its results folder; returns the metrics dict.  The
-    scenario is validated (and the scene loaded) before anything is written; a folder that
+    scenario is validated and the Diagram built before anything is written; a folder that
     holds anything is refused unless ``overwrite``."""
     with _TerminateAsInterrupt():
         return _run_mission(s, Path(out), live, progress, overwrite)
 
 
 def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: bool) -> dict:
-    validate(s)
-    load_scene(s.scene, overrides=s.scene_overrides or None)  # a bad scene: nothing written
-    prepare_results_folder(out, overwrite)
+    validate(s)  # before the seed reaches numpy (a negative one would raise there)
     _seed_everything(s.seed, s.torch_threads)
     meshcat = make_meshcat(live)
-    m = build_mission(s, meshcat)
+    m = build_mission(s, meshcat)  # validates and loads the scene: bad input writes nothing
+    prepare_results_folder(out, overwrite)
     frame_scene(meshcat, m.scene)
     _write_running(out, m, "flight")
     saved_keyframes = 0

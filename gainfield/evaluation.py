@@ -224,8 +224,11 @@ def nerf_depth_guess(volume, camera, X_WC):
     return guess
 
 
+MESH_RENDER_SCALE = 0.5  # the NeRF renders its fused-depth mesh at half the keyframes' resolution
+
+
 def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
-              resolution: float = 0.02, render_scale: float = 0.5):
+              resolution: float = 0.02, render_scale: float = MESH_RENDER_SCALE):
     """The NeRF's surface as a mesh.
 
     ``fused_depth`` (default): the NeRF's own depth and colour rendered at the keyframes'
@@ -289,7 +292,7 @@ def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "f
     elif keyframes:
         from gainfield.fine_tsdf import fusion_voxel
 
-        record["mesh_voxel_m"] = fusion_voxel(ev.scene, keyframes[0].camera().scaled(0.5))
+        record["mesh_voxel_m"] = fusion_voxel(ev.scene, keyframes[0].camera().scaled(MESH_RENDER_SCALE))
     if "uncertainty_error_spearman" in images:
         record["uncertainty_error_spearman"] = images["uncertainty_error_spearman"]
     return record, mesh

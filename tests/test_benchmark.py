@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 from scipy.stats import t as student
 
 from gainfield.config_io import ConfigError
@@ -16,11 +15,9 @@ from gainfield.diagrams.benchmark import Grid, load_grid, run_grid, validate_gri
 
 
 def _tiny_yaml(tmp_path):
-    from test_mission import tiny_scenario
+    from test_mission import write_tiny_scenario
 
-    path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(dataclasses.asdict(tiny_scenario())))
-    return path
+    return write_tiny_scenario(tmp_path)
 
 
 @pytest.fixture(scope="module")

@@ -2,11 +2,9 @@
 that did not finish its budget, 2 bad input, 130 Ctrl-C), and an interrupted mission keeps
 what it captured."""
 
-import dataclasses
 import json
 
 import pytest
-import yaml
 
 from gainfield.config_io import ConfigError
 from gainfield.diagrams.cli import main
@@ -31,14 +29,9 @@ def test_every_field_rule_names_the_field_value_and_expectation(field, bad):
 
 
 def _scenario_file(tmp_path, **changes):
-    from test_mission import tiny_scenario
+    from test_mission import write_tiny_scenario
 
-    s = tiny_scenario()
-    for k, v in changes.items():
-        set_field(s, k, v)
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(dataclasses.asdict(s)))
-    return path
+    return write_tiny_scenario(tmp_path, **changes)
 
 
 def test_bad_input_exits_2_with_the_file_and_field(tmp_path, capsys):

@@ -43,6 +43,23 @@ def tiny_scenario(**kw) -> Scenario:
     return s
 
 
+def write_tiny_scenario(folder, **changes):
+    """tiny_scenario() as a YAML file (dotted field names in ``changes``), for the CLI and
+    the benchmark grid."""
+    import dataclasses
+
+    import yaml
+
+    from gainfield.diagrams.scenario import set_field
+
+    s = tiny_scenario()
+    for k, v in changes.items():
+        set_field(s, k, v)
+    path = folder / "tiny_scenario.yaml"
+    path.write_text(yaml.safe_dump(dataclasses.asdict(s)))
+    return path
+
+
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
     import torch
