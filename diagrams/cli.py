@@ -46,7 +46,7 @@ def _cmd_mission(args) -> int:
     for field, value in (("scene", args.scene), ("variant", args.variant), ("seed", args.seed),
                          ("view_budget", args.views), ("image_scale", args.image_scale),
                          ("sim_time_limit", args.time_limit), ("device", args.device),
-                         ("scene_overrides", args.scene_overrides)):
+                         ("scene_overrides", args.scene_overrides), ("up_axis", args.up_axis)):
         if value is not None:
             setattr(s, field, value)
     if args.quick:
@@ -129,7 +129,7 @@ def _cmd_scene_info(args) -> int:
 
     from gainfield.scene import load_scene
 
-    scene = load_scene(args.scene, overrides=args.overrides)
+    scene = load_scene(args.scene, overrides=args.overrides, up_axis=args.up_axis)
     mesh = scene.ground_truth_mesh()
     info = {"name": scene.name, "source": str(scene.source),
             "render_files": [str(p.mesh_path) for p in scene.parts if p.mesh_path],
@@ -181,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     mission.add_argument("--scenario-text", default=None,
                          help="YAML of scenario fields applied last, e.g. '{nerf: {final_iterations: 1000}}'")
     mission.add_argument("--scene-overrides", default=None, help="YAML of scene fields to override")
+    mission.add_argument("--up-axis", default=None, choices=["z", "y"],
+                         help="the mesh file's up axis (default: the scene's, z); y turns a y-up "
+                              ".obj/.ply/.stl upright")
     mission.add_argument("--views", type=int, default=None, help="view budget (default: the scene's)")
     mission.add_argument("--image-scale", type=float, default=None,
                          help="camera resolution factor (default 1: 400 x 400)")
@@ -240,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
                                              "and print its description")
     info.add_argument("scene")
     info.add_argument("--overrides", default=None, help="YAML file of scene fields to override")
+    info.add_argument("--up-axis", default=None, choices=["z", "y"], help="the mesh file's up axis")
     info.set_defaults(func=_cmd_scene_info)
     return parser
 

@@ -70,7 +70,7 @@ def load_run(run: str | Path, test_views: int | None = None, mesh_method: str | 
         s.evaluation.test_views = test_views
     if mesh_method is not None:
         s.evaluation.mesh_method = mesh_method
-    scene = load_scene(s.scene, overrides=s.scene_overrides or None)
+    scene = load_scene(s.scene, overrides=s.scene_overrides or None, up_axis=s.up_axis or None)
     keyframes = load_keyframes(run / "keyframes")
     if not keyframes:
         raise EvaluateError(f"{run}/keyframes: no keyframes")

@@ -76,7 +76,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     """The mission's Diagram for scenario ``s``, resolved first (``resolve_scenario``):
     every value it runs with is in ``Mission.scenario``, nothing is scaled behind it."""
     validate(s)
-    scene = load_scene(s.scene, overrides=s.scene_overrides or None)
+    scene = load_scene(s.scene, overrides=s.scene_overrides or None, up_axis=s.up_axis or None)
     s = resolve_scenario(s, scene)
     camera = scene.camera_model()
     if s.image_scale != 1.0:
@@ -122,7 +122,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     builder.Connect(stack.tracker.GetOutputPort("plan_progress"), planner.progress_input)
     builder.Connect(planner.GetOutputPort("plan"), stack.tracker.plan_input)
 
-    monitor = builder.AddSystem(MissionMonitor(scene.distance_to_surface,
+    monitor = builder.AddSystem(MissionMonitor(scene.clearance,
                                                collision_radius=0.5 * scene.config.vehicle_clearance))
     monitor.set_name("mission_monitor")
     builder.Connect(stack.plant.get_output_port(0), monitor.state_input)

@@ -79,6 +79,7 @@ class EvaluationParams:
 class Scenario:
     scene: str = "cabin"              # shipped name, scene YAML, mesh or SDF/URDF path
     scene_overrides: str = ""         # optional YAML of scene fields
+    up_axis: str = ""                 # "": the scene's (z unless it says y); "y" or "z"
     variant: str = "V6"               # V1..V6 (Table I)
     seed: int = 0
     view_budget: int = 0              # 0: the scene's (28, 40, 28)
@@ -124,6 +125,8 @@ def resolve_scenario(s: Scenario, scene) -> Scenario:
         r.view_budget = scene.config.view_budget
     if not r.depth_noise:
         r.depth_noise = scene.config.depth_noise
+    if not r.up_axis:
+        r.up_axis = scene.config.up_axis
     for field, value in scene_motion_defaults(scene).items():
         if get_field(r, field) == 0:
             set_field(r, field, value)
@@ -254,6 +257,8 @@ def validate(s: Scenario, source: str = "scenario") -> None:
 
     if s.variant not in VARIANTS:
         raise ConfigError(f"{source}: field 'variant': '{s.variant}' is not one of {sorted(VARIANTS)}")
+    if s.up_axis not in ("", "y", "z"):
+        raise ConfigError(f"{source}: field 'up_axis': '{s.up_axis}' is not one of '', 'y', 'z'")
     if s.depth_noise and s.depth_noise not in PRESETS:
         raise ConfigError(f"{source}: field 'depth_noise': '{s.depth_noise}' is not one of "
                           f"{sorted(PRESETS)} (or empty: the scene's preset)")

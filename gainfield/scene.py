@@ -97,19 +97,68 @@ def _has_own_material(render_path: Path) -> bool:
         return any(line.startswith("mtllib") for line in f)
 
 
-def _load_trimesh(path: Path) -> trimesh.Trimesh:
-    """Loads any supported mesh file as one triangle mesh in Drake's frame convention."""
+def _load_trimesh(path: Path, up_axis: str = "z") -> trimesh.Trimesh:
+    """Loads any supported mesh file as one triangle mesh in Drake's frame convention
+    (z up: glTF, y-up by its spec, is turned; so is a file loaded with ``up_axis="y"``).
+    Non-finite vertices and a mesh of only zero-area faces are errors that say so."""
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
+    except ImportError as e:  # a missing optional reader, not a bad file
+        raise SceneError(f"{path}: reading this file needs the Python module '{e.name}', which is "
+                         f"not installed (pip install {e.name or 'it'})") from e
     except Exception as e:  # trimesh raises many types for malformed files
         raise SceneError(f"{path}: could not be read as a mesh ({type(e).__name__}: {e})") from e
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise SceneError(f"{path}: the file holds no triangles (empty geometry)")
-    mesh = trimesh.Trimesh(vertices=np.asarray(loaded.vertices, float),
-                           faces=np.asarray(loaded.faces), process=False)
+    vertices = np.asarray(loaded.vertices, float)
+    bad = np.flatnonzero(~np.all(np.isfinite(vertices), axis=1))
+    if len(bad):
+        shown = ", ".join(str(int(i)) for i in bad[:5]) + (" ..." if len(bad) > 5 else "")
+        raise SceneError(f"{path}: {len(bad)} vertices have NaN or infinite coordinates "
+                         f"(0-based vertex indices {shown}); expected finite numbers")
+    mesh = trimesh.Trimesh(vertices=vertices, faces=np.asarray(loaded.faces), process=False)
+    if not np.any(mesh.area_faces > 0.0):
+        raise SceneError(f"{path}: all {len(mesh.faces)} faces have zero area (degenerate "
+                         f"geometry: nothing to render or reconstruct)")
     if path.suffix.lower() in (".gltf", ".glb"):
         mesh.vertices = mesh.vertices @ R_GLTF.T
+    elif up_axis == "y":
+        mesh.vertices = mesh.vertices @ R_GLTF.T
     return mesh
+
+
+class SceneWarning(UserWarning):
+    """Something in a scene that loads but is probably not what its author meant."""
+
+
+def _check_up_axis(mesh: trimesh.Trimesh, path: Path, up_axis: str) -> None:
+    """Warns when a z-up mesh's proportions suggest it was authored y-up: its thinnest
+    extent lies along y and its base sits at y ~ 0 (a model standing on the y = 0 plane)."""
+    if up_axis != "z" or path.suffix.lower() in (".gltf", ".glb"):
+        return
+    lo, hi = mesh.bounds
+    ext = hi - lo
+    if int(np.argmin(ext)) == 1 and ext[1] < 0.5 * ext[2] and abs(lo[1]) <= 0.05 * ext[1]:
+        import warnings
+
+        warnings.warn(f"{path}: the mesh looks y-up (extents x {ext[0]:.3g}, y {ext[1]:.3g}, "
+                      f"z {ext[2]:.3g} m, its base at y = {lo[1]:.3g}); it is loaded z-up: set "
+                      f"'up_axis: y' in the scene's YAML or overrides (--up-axis y) if it lies "
+                      f"on its side", SceneWarning, stacklevel=3)
+
+
+def _missing_material(render_path: Path) -> str | None:
+    """The material library an OBJ names but that is not there (Drake then draws its
+    default colour), or None."""
+    if render_path.suffix.lower() != ".obj":
+        return None
+    with open(render_path, "r", errors="replace") as f:
+        for line in f:
+            if line.startswith("mtllib"):
+                name = line.split(None, 1)[1].strip() if len(line.split()) > 1 else ""
+                if not name or not (render_path.parent / name).exists():
+                    return name or "(no name)"
+    return None
 
 
 def convert_for_renderer(path: Path) -> Path:
@@ -238,6 +287,7 @@ class Scene:
         self.parts = parts
         self._mesh = mesh
         self._proximity = None
+        self._raycaster = None
         self._bodies = None
 
     # -- basic properties -------------------------------------------------------------
@@ -282,6 +332,42 @@ class Scene:
         _, dist, _ = self._proximity.on_surface(np.atleast_2d(np.asarray(points, float)))
         return dist
 
+    def _raycasting_scene(self):
+        """Open3D's RaycastingScene (Embree) over the ground truth, built once."""
+        if self._raycaster is None:
+            import open3d as o3d
+
+            rc = o3d.t.geometry.RaycastingScene()
+            rc.add_triangles(o3d.core.Tensor(np.asarray(self._mesh.vertices, np.float32)),
+                             o3d.core.Tensor(np.asarray(self._mesh.faces, np.uint32)))
+            self._raycaster = rc
+        return self._raycaster
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance (N,) from points to the ground truth on an accelerated query
+        (Open3D's RaycastingScene: ~1 us a point on 8k triangles, 500x trimesh's), in
+        float32 (errors ~1e-7 of the coordinates).  For the collision monitor and load-time
+        checks; the evaluation uses the exact :meth:`distance_to_surface`."""
+        import open3d as o3d
+
+        pts = np.atleast_2d(np.asarray(points, np.float32))
+        return self._raycasting_scene().compute_distance(o3d.core.Tensor(pts)).numpy().astype(float)
+
+    def enclosure(self, point: np.ndarray, rays: int = 256) -> float:
+        """The share of ``rays`` directions (evenly spread on the sphere) in which a ray from
+        ``point`` hits the geometry: 1 inside a closed object or a room."""
+        import open3d as o3d
+
+        i = np.arange(rays) + 0.5
+        z = 1.0 - 2.0 * i / rays
+        a = math.pi * (3.0 - math.sqrt(5.0)) * i
+        r = np.sqrt(1.0 - z * z)
+        d = np.stack([r * np.cos(a), r * np.sin(a), z], axis=1)
+        origins = np.repeat(np.asarray(point, float)[None], rays, axis=0)
+        t = self._raycasting_scene().cast_rays(o3d.core.Tensor(
+            np.hstack([origins, d]).astype(np.float32)))["t_hit"].numpy()
+        return float(np.mean(np.isfinite(t)))
+
     def is_inside_geometry(self, points: np.ndarray) -> np.ndarray:
         """True for points inside a closed part of the geometry or within the clearance.
 
@@ -290,7 +376,7 @@ class Scene:
         as in collision.  Points below the lowest surface are also inside.
         """
         pts = np.atleast_2d(np.asarray(points, float))
-        inside = self.distance_to_surface(pts) < self.config.vehicle_clearance
+        inside = self.clearance(pts) < self.config.vehicle_clearance
         for body in self._closed_bodies():
             inside |= body.contains(pts)
         return inside
@@ -416,12 +502,13 @@ def load_scene_config(yaml_path: Path, overrides: str | os.PathLike | None = Non
 
 
 def load_scene(path_or_name: str | os.PathLike, overrides: str | os.PathLike | None = None,
-               check_start: bool = True) -> Scene:
+               check_start: bool = True, up_axis: str | None = None) -> Scene:
     """Loads a shipped scene, a scene YAML, a mesh or a Drake model (see the module doc).
 
     ``overrides`` is an optional YAML file whose fields replace those of the scene's own
-    description (for a bare mesh, it is the description).  Errors are ``SceneError``s that
-    name the file and the problem.
+    description (for a bare mesh, it is the description); ``up_axis`` ("z" or "y"), when
+    given, replaces the description's.  Errors are ``SceneError``s that name the file and
+    the problem.
     """
     path = _resolve(path_or_name)
     suffix = path.suffix.lower()
@@ -435,7 +522,8 @@ def load_scene(path_or_name: str | os.PathLike, overrides: str | os.PathLike | N
                              f"(looked for {geometry})")
     elif suffix in MESH_FORMATS + MODEL_FORMATS:
         geometry = path
-        config = _default_config_for(path)
+        axis = up_axis or (load_scene_config(Path(overrides), None).up_axis if overrides else "z")
+        config = _default_config_for(path, axis if axis in ("y", "z") else "z")
         if overrides is not None:
             config = load_scene_config(Path(overrides), None, defaults=config)
     else:
@@ -443,27 +531,105 @@ def load_scene(path_or_name: str | os.PathLike, overrides: str | os.PathLike | N
                          f"{', '.join(MESH_FORMATS + MODEL_FORMATS)}")
     if not config.name:
         config.name = geometry.stem
+    if up_axis:
+        config.up_axis = up_axis
     gsuffix = geometry.suffix.lower()
+    if config.up_axis not in ("z", "y"):
+        raise SceneError(f"{overrides or path}: up_axis must be 'z' or 'y', got '{config.up_axis}'")
+    if config.up_axis == "y" and gsuffix not in (".obj", ".ply", ".stl"):
+        raise SceneError(f"{overrides or path}: up_axis 'y' applies to .obj, .ply and .stl files; "
+                         f"{geometry.name} is {gsuffix} (glTF is y-up by its spec and always "
+                         f"turned z-up; a Drake model places its own frames)")
     if gsuffix in MESH_FORMATS:
-        mesh = _load_trimesh(geometry)
+        mesh = _load_trimesh(geometry, config.up_axis)
+        _check_up_axis(mesh, geometry, config.up_axis)
         render_path = convert_for_renderer(geometry)
-        rgba = None if _has_own_material(render_path) else tuple(config.geometry_color)
-        parts = [RenderPart(config.name, np.eye(4), mesh_path=render_path, rgba=rgba)]
+        missing = _missing_material(geometry)
+        if missing is not None:
+            import warnings
+
+            warnings.warn(f"{geometry}: its material library '{missing}' is missing; drawn in "
+                          f"geometry_color {config.geometry_color} instead", SceneWarning,
+                          stacklevel=2)
+        own = _has_own_material(render_path) and missing is None
+        rgba = None if own else tuple(config.geometry_color)
+        X_WG = np.eye(4)
+        if config.up_axis == "y":
+            X_WG[:3, :3] = R_GLTF
+        parts = [RenderPart(config.name, X_WG, mesh_path=render_path, rgba=rgba)]
     elif gsuffix in MODEL_FORMATS:
         parts, mesh = _parts_from_drake_model(geometry)
     else:
         raise SceneError(f"{geometry}: unknown geometry format '{gsuffix}'; expected "
                          f"{', '.join(MESH_FORMATS + MODEL_FORMATS)}")
     scene = Scene(config, geometry, parts, mesh)
-    _validate(scene, path)
+    where = f"{path} (with overrides {overrides})" if overrides is not None else path
+    _validate(scene, where)
+    _check_memory(scene, where)
     if check_start:
-        p_start, _ = scene.start_pose()
-        d = float(scene.distance_to_surface(p_start[None])[0])
-        if scene.is_inside_geometry(p_start[None])[0]:
-            raise SceneError(f"{path}: start position {list(p_start)} is inside the geometry "
-                             f"({d:.3f} m from a surface, vehicle clearance "
-                             f"{config.vehicle_clearance} m)")
+        _check_start(scene, where)
     return scene
+
+
+# Bytes per voxel of the coarse TSDF (float16 tsdf and weight, uint16 count) plus the
+# planner's temporaries over it; measured peaks stay below this.
+COARSE_BYTES_PER_VOXEL = 12
+MEMORY_SHARE = 0.5   # the coarse map may take at most this share of the machine's memory
+
+
+def coarse_voxel_count(config: SceneConfig) -> float:
+    """Voxels of the coarse TSDF: the flight volume and evaluation box, padded by a voxel,
+    at ``planning.l_res``."""
+    lo = np.minimum(config.flight_volume.min, config.evaluation_box.min) - config.planning.l_res
+    hi = np.maximum(config.flight_volume.max, config.evaluation_box.max) + config.planning.l_res
+    return float(np.prod(np.ceil((hi - lo) / config.planning.l_res)))
+
+
+def _machine_memory() -> int:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 16 << 30
+
+
+def _check_memory(scene: Scene, where) -> None:
+    """Refuses a scene whose coarse map would not fit in memory (a 1 mm mesh gets voxels of
+    33 microns and would ask for TiB), naming the figure and the knobs."""
+    c = scene.config
+    if not c.planning.l_res > 0:
+        raise SceneError(f"{where}: planning.l_res must be positive, got {c.planning.l_res}")
+    need = coarse_voxel_count(c) * COARSE_BYTES_PER_VOXEL
+    have = _machine_memory()
+    if need > MEMORY_SHARE * have:
+        raise SceneError(f"{where}: the coarse map would need {need / 2**30:.3g} GiB "
+                         f"({coarse_voxel_count(c):.3g} voxels of {c.planning.l_res:.3g} m over the "
+                         f"flight volume and evaluation box), more than {MEMORY_SHARE:.0%} of this "
+                         f"machine's {have / 2**30:.3g} GiB; raise planning.l_res or shrink "
+                         f"flight_volume (is the mesh in the right unit? its extent is "
+                         f"{np.ptp(scene.ground_truth_mesh().vertices, axis=0).round(6).tolist()} m)")
+
+
+def _check_start(scene: Scene, where) -> None:
+    """The start must be clear of the geometry, and in an object scene not enclosed by it
+    (the shipped meshes are open sheets, so a start inside the cabin is found by casting
+    rays: from inside, every direction hits a surface)."""
+    c = scene.config
+    p_start, _ = scene.start_pose()
+    d = float(scene.clearance(p_start[None])[0])
+    shown = [float(v) for v in p_start]
+    if scene.is_inside_geometry(p_start[None])[0]:
+        raise SceneError(f"{where}: start position {shown} is inside the geometry "
+                         f"({d:.3f} m from a surface, vehicle clearance {c.vehicle_clearance} m)")
+    if c.kind == "object":
+        enclosed = scene.enclosure(p_start)
+        if enclosed >= ENCLOSED_FRACTION:
+            raise SceneError(f"{where}: start position {shown} is enclosed by the geometry "
+                             f"({100 * enclosed:.0f}% of the rays cast from it hit a surface): it is "
+                             f"inside a closed object of this '{c.kind}' scene; move start.position "
+                             f"outside (or set kind: indoor to fly inside)")
+
+
+ENCLOSED_FRACTION = 0.98   # share of rays from a point that hit a surface: inside an object
 
 
 def _validate(scene: Scene, path: Path) -> None:
@@ -487,7 +653,7 @@ def _validate(scene: Scene, path: Path) -> None:
                          f"{c.planning.d_f}")
 
 
-def _default_config_for(geometry: Path) -> SceneConfig:
+def _default_config_for(geometry: Path, up_axis: str = "z") -> SceneConfig:
     """A description for a bare mesh: volumes from its bounding box, object-scene defaults.
 
     The evaluation box is the mesh's bounds; the flight volume pads them by the largest
@@ -497,12 +663,12 @@ def _default_config_for(geometry: Path) -> SceneConfig:
     if geometry.suffix.lower() in MODEL_FORMATS:
         _, mesh = _parts_from_drake_model(geometry)
     else:
-        mesh = _load_trimesh(geometry)
+        mesh = _load_trimesh(geometry, up_axis)
     lo, hi = mesh.bounds
     center = 0.5 * (lo + hi)
     size = float(np.max(hi - lo))
     s = max(size / 3.0, 1e-3)
-    c = SceneConfig(name=geometry.stem, kind="object")
+    c = SceneConfig(name=geometry.stem, kind="object", up_axis=up_axis)
     pad = max(size, 1.0)
     c.flight_volume.min = [float(lo[0] - pad), float(lo[1] - pad), float(max(lo[2], center[2] - pad))]
     c.flight_volume.max = [float(hi[0] + pad), float(hi[1] + pad), float(hi[2] + pad)]

@@ -115,6 +115,10 @@ class SceneConfig:
     fine_voxel: float = 0.0              # fine-TSDF voxel (m) of the reference fusion and
                                          # the volumetric baselines; 0: l_res / 10
     vehicle_clearance: float = 0.3       # collision radius of the vehicle (m)
+    up_axis: str = "z"                   # the mesh file's up axis: "z" (Drake's) or "y" (as
+                                         # many OBJ exporters write); a y-up mesh is turned
+                                         # +90 deg about x.  glTF is y-up by its spec and is
+                                         # always turned: the field applies to .obj/.ply/.stl
 
     def fov_y(self) -> float:
         return math.radians(self.camera.fov_y_deg)

@@ -83,7 +83,7 @@ def test_bad_inputs_name_file_and_problem(tmp_path, mesh_files):
         load_scene(empty)
     inside = tmp_path / "inside.yaml"
     inside.write_text("start: {position: [0.5, 1.0, 0.25], yaw_deg: 0.0}\n")
-    with pytest.raises(SceneError, match=r"thing.obj: start position .* is inside the geometry"):
+    with pytest.raises(SceneError, match=r"thing.obj \(with overrides .*inside.yaml\): start position .* is inside the geometry"):
         load_scene(mesh_files["obj"], overrides=inside)
     typo = tmp_path / "typo.yaml"
     typo.write_text("view_budgett: 3\n")
