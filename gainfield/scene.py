@@ -133,12 +133,15 @@ class SceneWarning(UserWarning):
 
 def _check_up_axis(mesh: trimesh.Trimesh, path: Path, up_axis: str) -> None:
     """Warns when a z-up mesh's proportions suggest it was authored y-up: its thinnest
-    extent lies along y and its base sits at y ~ 0 (a model standing on the y = 0 plane)."""
+    extent lies along y, its base sits at y ~ 0 (a model standing on the y = 0 plane) and
+    it reaches well below z = 0 (z is then a horizontal axis; a z-up wall, thin in y,
+    stands on z ~ 0 and is not warned about)."""
     if up_axis != "z" or path.suffix.lower() in (".gltf", ".glb"):
         return
     lo, hi = mesh.bounds
     ext = hi - lo
-    if int(np.argmin(ext)) == 1 and ext[1] < 0.5 * ext[2] and abs(lo[1]) <= 0.05 * ext[1]:
+    if (int(np.argmin(ext)) == 1 and ext[1] < 0.5 * ext[2] and abs(lo[1]) <= 0.05 * ext[1]
+            and lo[2] < -0.05 * ext[2]):
         import warnings
 
         warnings.warn(f"{path}: the mesh looks y-up (extents x {ext[0]:.3g}, y {ext[1]:.3g}, "
@@ -571,7 +574,7 @@ def load_scene(path_or_name: str | os.PathLike, overrides: str | os.PathLike | N
     return scene
 
 
-# Bytes per voxel of the coarse TSDF (float16 tsdf and weight, uint16 count) plus the
+# Bytes per voxel of the coarse TSDF (float32 tsdf and weight, uint16 count) plus the
 # planner's temporaries over it; measured peaks stay below this.
 COARSE_BYTES_PER_VOXEL = 12
 MEMORY_SHARE = 0.5   # the coarse map may take at most this share of the machine's memory

@@ -1,16 +1,16 @@
 """Truncated signed distance volume, occupancy map and the queries the planner needs.
 
-Pure numpy (no Drake).  A :class:`TsdfVolume` covers an axis-aligned box with cubic voxels
+Numpy (no Drake); the fusion of a frame is one compiled loop (:mod:`gainfield.tsdf_kernel`).  A :class:`TsdfVolume` covers an axis-aligned box with cubic voxels
 of ``voxel_size``; voxel (i, j, k) has its centre at ``origin + (i, j, k) * voxel_size``.
 
 Per voxel it stores only what is needed: the TSDF normalised by the truncation distance
-(float16, in [-1, 1]; voxels without surface evidence read +1), the fusion weight
-(float16: the summed confidence of the observations within the truncation band of a
+(float32, in [-1, 1]; voxels without surface evidence read +1), the fusion weight
+(float32: the summed confidence of the observations within the truncation band of a
 surface) and the observation count (uint16: frames that saw the voxel at all, surface or
-free space).  That is 6 bytes a voxel: memory grows as volume / voxel_size^3, e.g.
-10 x 10 x 4 m at 0.1 m is 0.4 M voxels (2.4 MB), at 2 cm 50 M voxels (300 MB).  Integration works on the voxel block of
-the camera's frustum only, in slabs of at most ``chunk_voxels`` voxels, so temporaries stay
-bounded too.
+free space).  That is 10 bytes a voxel: memory grows as volume / voxel_size^3, e.g.
+10 x 10 x 4 m at 0.1 m is 0.4 M voxels (4 MB), at 2 cm 50 M voxels (500 MB).  Integration
+visits the voxel block of the camera's frustum only, one voxel at a time, without
+temporaries.
 
 Projective fusion (KinectFusion-style): each voxel centre in the frustum is projected into
 the depth image; the signed distance is the point-to-plane distance n . (V - P) from the
@@ -87,7 +87,7 @@ class RayCast:
 
 class TsdfVolume:
     def __init__(self, lo, hi, voxel_size: float, truncation: float | None = None,
-                 d_near: float = 0.5, d_far: float = 6.0, chunk_voxels: int = 2_000_000,
+                 d_near: float = 0.5, d_far: float = 6.0,
                  point_to_plane: bool = True, carve_confidence: float = 0.3,
                  camera_free_radius: float = 0.0):
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -100,12 +100,11 @@ class TsdfVolume:
         self.d_near, self.d_far = float(d_near), float(d_far)
         self.dims = np.maximum(1, np.ceil((hi - lo) / voxel_size).astype(int))
         self.origin = lo + 0.5 * voxel_size  # centre of voxel (0, 0, 0)
-        self.chunk_voxels = int(chunk_voxels)
         self.point_to_plane = bool(point_to_plane)
         self.carve_confidence = float(carve_confidence)
         self.camera_free_radius = float(camera_free_radius)
-        self.tsdf = np.ones(tuple(self.dims), dtype=np.float16)
-        self.weight = np.zeros(tuple(self.dims), dtype=np.float16)
+        self.tsdf = np.ones(tuple(self.dims), dtype=np.float32)
+        self.weight = np.zeros(tuple(self.dims), dtype=np.float32)
         self.count = np.zeros(tuple(self.dims), dtype=np.uint16)
         self.version = 0
         self._state_cache: tuple[int, np.ndarray] | None = None
@@ -150,117 +149,14 @@ class TsdfVolume:
         if block is None:
             return
         (i0, i1), (j0, j1), (k0, k1) = block
-        vs = self.voxel_size
-        Rf = R.astype(np.float32)
-        dx = (self.origin[0] + vs * np.arange(i0, i1) - t[0]).astype(np.float32)
-        dy = (self.origin[1] + vs * np.arange(j0, j1) - t[1]).astype(np.float32)
-        dz = (self.origin[2] + vs * np.arange(k0, k1) - t[2]).astype(np.float32)
-        f, cx, cy = np.float32(camera.focal), np.float32(camera.cx), np.float32(camera.cy)
-        trunc = np.float32(self.truncation)
-        nj, nk = j1 - j0, k1 - k0
-        slab = max(1, self.chunk_voxels // max(1, nj * nk))
-        for a in range(0, i1 - i0, slab):
-            b = min(i1 - i0, a + slab)
-            # z in the camera frame of every voxel centre in the slab (separable sum),
-            # then everything else only for the voxels in front of the camera.
-            zc = (Rf[0, 2] * dx[a:b, None, None] + Rf[1, 2] * dy[None, :, None]
-                  + Rf[2, 2] * dz[None, None, :])
-            front = zc > 1e-3
-            z = zc[front]
-            if z.size == 0:
-                continue
-            ii, jj, kk = np.nonzero(front)
-            xdx, ydy, zdz = dx[a:b][ii], dy[jj], dz[kk]
-            xc = Rf[0, 0] * xdx + Rf[1, 0] * ydy + Rf[2, 0] * zdz
-            yc = Rf[0, 1] * xdx + Rf[1, 1] * ydy + Rf[2, 1] * zdz
-            inv = 1.0 / z
-            u = np.rint(f * xc * inv + cx).astype(np.int32)
-            v = np.rint(f * yc * inv + cy).astype(np.int32)
-            ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-            u, v, z, xc, yc = u[ok], v[ok], z[ok], xc[ok], yc[ok]
-            ii, jj, kk = ii[ok] + a + i0, jj[ok] + j0, kk[ok] + k0
-            meas = d[v, u]
-            sdf = meas - z
-            free_ray = np.isinf(meas) & (z <= self.d_far)
-            finite = np.isfinite(meas)
-            seen = free_ray | (finite & (sdf >= -trunc))
-            # Observation count: every voxel seen, surface or free.
-            si, sj, sk = ii[seen], jj[seen], kk[seen]
-            self.count[si, sj, sk] = np.minimum(self.count[si, sj, sk].astype(np.int32) + 1,
-                                                65535).astype(np.uint16)
-            # Free-space carving: a ray that passed the voxel and hit a surface more than
-            # two truncations behind it is strong evidence of free space; it averages +1
-            # with a low confidence, which clears the truncation band behind thin
-            # structures (eaves, posts) where other views see through, without eroding
-            # silhouettes (rays with no return do not carve).
-            carve = np.flatnonzero(finite & (sdf > 2.0 * trunc))
-            if carve.size and self.carve_confidence > 0:
-                ci, cj, ck = ii[carve], jj[carve], kk[carve]
-                w = self.weight[ci, cj, ck].astype(np.float32)
-                has = w > 0
-                ci, cj, ck, w = ci[has], cj[has], ck[has], w[has]
-                c_new = np.float32(self.carve_confidence)
-                old = self.tsdf[ci, cj, ck].astype(np.float32)
-                self.tsdf[ci, cj, ck] = ((old * w + c_new) / (w + c_new)).astype(np.float16)
-                self.weight[ci, cj, ck] = np.minimum(w + c_new, 60000.0).astype(np.float16)
-            # Candidates for the surface band: projective distance within two truncations
-            # (point-to-plane distance = projective x |cos|; beyond 2 truncations only
-            # views at |cos| < 0.5, whose confidence is < 0.25, would reach the band).
-            cand = np.flatnonzero(finite & (sdf >= -trunc) & (sdf <= 2.0 * trunc))
-            if cand.size == 0:
-                continue
-            sdf_c = sdf[cand]
-            conf = np.ones(cand.size, np.float32)
-            if self.point_to_plane:
-                n, q, ok_plane = self._planes_at(d, camera, v[cand], u[cand])
-                exact = n[:, 0] * xc[cand] + n[:, 1] * yc[cand] + n[:, 2] * z[cand] - q
-                sdf_c = np.where(ok_plane, exact, sdf_c)
-                ray = np.stack([(u[cand] - cx) / f, (v[cand] - cy) / f,
-                                np.ones(cand.size, np.float32)], axis=1)
-                cos = np.abs(np.sum(n * ray, axis=1)) / np.linalg.norm(ray, axis=1)
-                conf = np.where(ok_plane, cos * cos, np.float32(0.05)).astype(np.float32)
-            band = (sdf_c >= -trunc) & (sdf_c <= trunc)
-            si, sj, sk = ii[cand][band], jj[cand][band], kk[cand][band]
-            new = sdf_c[band] / trunc
-            c_new = conf[band]
-            w = self.weight[si, sj, sk].astype(np.float32)
-            old = self.tsdf[si, sj, sk].astype(np.float32)
-            self.tsdf[si, sj, sk] = ((old * w + new * c_new) / (w + c_new)).astype(np.float16)
-            self.weight[si, sj, sk] = np.minimum(w + c_new, 60000.0).astype(np.float16)
+        from gainfield.tsdf_kernel import fuse_frame
+
+        fuse_frame(self.tsdf, self.weight, self.count, d, self.origin.astype(np.float32),
+                   np.float32(self.voxel_size), (int(i0), int(i1), int(j0), int(j1), int(k0), int(k1)),
+                   t.astype(np.float32), np.ascontiguousarray(R, np.float32), np.float32(camera.focal),
+                   np.float32(camera.cx), np.float32(camera.cy), np.float32(self.truncation),
+                   np.float32(self.d_far), np.float32(self.carve_confidence), self.point_to_plane)
         self.version += 1
-
-    @staticmethod
-    def _planes_at(d: np.ndarray, camera: CameraModel, v: np.ndarray, u: np.ndarray):
-        """The observed surface's plane at pixels (v, u): unit normal n (N, 3, camera
-        frame, facing the camera), offset q = n . P of the back-projected point P, and
-        whether it is usable (both neighbour pairs valid, no depth jump, not grazing:
-        |n . ray| >= 0.2).  The signed distance of a voxel V is n . V - q = n . (V - P).
-        Only the pixels asked for are computed (a coarse map needs a few thousand).
-        """
-        h, w = d.shape
-        f, cx, cy = camera.focal, camera.cx, camera.cy
-        uc = np.clip(u, 1, w - 2)
-        vc = np.clip(v, 1, h - 2)
-
-        def point(vv, uu):
-            z = d[vv, uu].astype(np.float32)
-            return np.stack([(uu - cx) / f * z, (vv - cy) / f * z, z], axis=1)
-
-        with np.errstate(invalid="ignore", divide="ignore"):
-            P = point(v, u)
-            du = point(vc, uc + 1) - point(vc, uc - 1)
-            dv = point(vc + 1, uc) - point(vc - 1, uc)
-            n = np.cross(du, dv)
-            n = n / np.linalg.norm(n, axis=1, keepdims=True)
-            n = np.where(np.sum(n * P, axis=1, keepdims=True) > 0, -n, n)
-            ray = P / P[:, 2:3]
-            cos = np.abs(np.sum(n * ray, axis=1)) / np.linalg.norm(ray, axis=1)
-            step = np.maximum(np.linalg.norm(du, axis=1), np.linalg.norm(dv, axis=1))
-            ok = (np.isfinite(cos) & (step < 6.0 * P[:, 2] / f) & (cos >= 0.2)
-                  & (u >= 1) & (u <= w - 2) & (v >= 1) & (v <= h - 2))
-        n = np.where(ok[:, None], n, 0.0).astype(np.float32)
-        q = np.where(ok, np.sum(n * np.nan_to_num(P), axis=1), 0.0).astype(np.float32)
-        return n, q, ok
 
     def mark_free(self, center, radius: float) -> None:
         """Marks the voxels within ``radius`` of ``center`` observed (free space: the

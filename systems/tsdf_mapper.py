@@ -3,7 +3,8 @@
 Input ``keyframes`` (Handle to the KeyframeLog).  Outputs ``occupancy_map`` (a
 :class:`~gainfield.plan.Handle` to the :class:`~gainfield.tsdf.TsdfVolume`, whose
 ``version`` counts the frames fused, so the planner knows when it changed) and
-``mapping_stats`` (2: frames fused, milliseconds of the last integration).
+``mapping_stats`` (1: frames fused).  Wall-clock timing stays out of the Context
+(``integration_ms``, a member, keeps the time of every integration).
 
 A periodic update fuses the keyframes not fused yet.  The volume is a member (Drake
 would deep-copy abstract state); ``reset`` empties it.  ``integration_ms`` keeps the
@@ -30,12 +31,12 @@ class TsdfMapper(LeafSystem):
         self.integration_ms: list[float] = []
         self.keyframes_input = self.DeclareAbstractInputPort("keyframes",
                                                              AbstractValue.Make(Handle()))
-        self._fused_index = self.DeclareDiscreteState(BasicVector([0.0, 0.0]))
+        self._fused_index = self.DeclareDiscreteState(BasicVector([0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self.UpdateMap)
         fused = {self.discrete_state_ticket(self._fused_index)}
         self.DeclareAbstractOutputPort("occupancy_map", lambda: AbstractValue.Make(Handle()),
                                        self.CalcMap, prerequisites_of_calc=fused)
-        self.DeclareVectorOutputPort("mapping_stats", 2, self.CalcStats,
+        self.DeclareVectorOutputPort("mapping_stats", 1, self.CalcStats,
                                      prerequisites_of_calc=fused)
 
     def reset(self) -> None:
@@ -43,19 +44,16 @@ class TsdfMapper(LeafSystem):
         self.integration_ms.clear()
 
     def UpdateMap(self, context, discrete_state):
-        fused, _ = context.get_discrete_state(self._fused_index).get_value()
+        fused = context.get_discrete_state(self._fused_index).get_value()[0]
         handle = self.keyframes_input.Eval(context)
         log = handle.obj
         if log is None or len(log) <= fused:
             return
-        last_ms = 0.0
         for kf in log.since(int(fused)):
             t = time.perf_counter()
             self.volume.integrate(kf.depth, kf.camera(), kf.X_WC)
-            last_ms = 1000.0 * (time.perf_counter() - t)
-            self.integration_ms.append(last_ms)
-        discrete_state.get_mutable_vector(self._fused_index).SetFromVector(
-            [float(len(log)), last_ms])
+            self.integration_ms.append(1000.0 * (time.perf_counter() - t))
+        discrete_state.get_mutable_vector(self._fused_index).SetFromVector([float(len(log))])
 
     def CalcMap(self, context, output):
         output.set_value(Handle(self.volume, self.volume.version))

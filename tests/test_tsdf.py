@@ -242,10 +242,14 @@ def test_mark_free_observes_a_ball_around_the_camera_but_never_a_surface():
     assert vol.state_at((c + [0.0, 0.4, 0.0])[None])[0] == UNOBSERVED
 
 
-def test_fine_volume_memory_is_six_bytes_a_voxel():
+def test_fine_volume_memory_is_ten_bytes_a_voxel():
+    """float32 TSDF and weight (the compiled fusion works in float32), uint16 count; the
+    scene loader's memory check counts on no more (COARSE_BYTES_PER_VOXEL)."""
+    from gainfield.scene import COARSE_BYTES_PER_VOXEL
+
     vol = TsdfVolume([0, 0, 0], [1, 1, 1], 0.02)
     assert tuple(vol.dims) == (50, 50, 50)
-    assert vol.nbytes() == 6 * 50**3
+    assert vol.nbytes() == 10 * 50**3 <= COARSE_BYTES_PER_VOXEL * 50**3
 
 
 def test_bad_volume_arguments():
@@ -256,3 +260,45 @@ def test_bad_volume_arguments():
     vol = TsdfVolume([0, 0, 0], [1, 1, 1], 0.1)
     with pytest.raises(ValueError, match="does not match the camera"):
         vol.integrate(np.ones((5, 5), np.float32), CAMERA, np.eye(4))
+
+
+def test_the_compiled_fusion_matches_the_numpy_reference():
+    """The numba kernel against the numpy fusion it replaced (tests/tsdf_reference.py),
+    frame by frame on rendered cabin depth with invalid and too-near pixels: the same
+    voxels seen, the same surface band and values to float32 rounding (but for a few
+    voxels on the band's edge)."""
+    import math
+
+    from gainfield.camera import look_at, view_pose
+    from gainfield.rendering import GroundTruthRenderer
+    from gainfield.scene import load_scene
+    from gainfield.tsdf import TsdfVolume
+    from tsdf_reference import integrate_reference
+
+    scene = load_scene("cabin")
+    cam = scene.camera_model().scaled(0.5)
+    r = GroundTruthRenderer(scene, cam)
+    c = np.array(scene.config.scene_center)
+    lo, hi = scene.flight_bounds()
+    p = scene.config.planning
+    ours, ref = (TsdfVolume(lo - [0, 0, 0.5], hi, 0.1, p.truncation, p.d_n, p.d_f,
+                            camera_free_radius=0.5) for _ in range(2))
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        a = 2 * math.pi * k / 6
+        pos = c + np.array([3.6 * math.cos(a), 3.6 * math.sin(a), 0.3 + 0.8 * (k % 2)])
+        X = view_pose(pos, *look_at(pos, c))
+        depth = r.render(X)[1].copy()
+        depth[rng.random(depth.shape) < 0.02] = np.nan   # invalid returns
+        depth[:3, :] = 0.2                               # nearer than d_near
+        ours.integrate(depth, cam, X)
+        integrate_reference(ref, depth, cam, X)
+        assert np.array_equal(ours.count, ref.count), k   # the same voxels seen
+        both = (ours.weight > 0) & (ref.weight > 0)
+        either = (ours.weight > 0) | (ref.weight > 0)
+        # The band's edge (|sdf| = truncation) is decided in float32 here and partly in
+        # float64 there: a few voxels in 10k fall on either side of it (measured 4-7).
+        assert either.sum() - both.sum() <= 1e-3 * either.sum(), k
+        close = (np.abs(ours.tsdf - ref.tsdf) < 1e-5) & (np.abs(ours.weight - ref.weight) < 1e-5)
+        assert close[both].mean() > 0.999, k
+    assert (ours.weight > 0).sum() > 500 and ours.version == ref.version == 6

@@ -31,7 +31,7 @@ def test_mapper_fuses_each_keyframe_once_and_bumps_the_version(cabin):
     handle = mapper.GetOutputPort("occupancy_map").Eval(ctx)
     assert handle.version == 1 and handle.obj is mapper.volume
     stats = mapper.GetOutputPort("mapping_stats").Eval(ctx)
-    assert stats[0] == 1 and stats[1] > 0
+    assert list(stats) == [1.0] and len(mapper.integration_ms) == 1
     vol = handle.obj
     assert vol.state_at([2.5, 0.0, 1.5])[0] == EMPTY
     assert vol.state_at([1.4, 0.0, 1.2])[0] == OCCUPIED  # the cabin's +x wall
