@@ -25,6 +25,7 @@ from gainfield.plan import Plan, circle_views, views_to_plan
 from gainfield.scene import Scene, load_scene
 from gainfield.diagrams.flight import add_flight_stack, initial_state
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
+from gainfield.systems.trajectory_tracker import plan_done
 
 
 def ring_plan(scene: Scene, count: int):
@@ -107,7 +108,7 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
     try:
         while context.get_time() < limit:
             simulator.AdvanceTo(context.get_time() + 0.5)
-            done = progress_port.Eval(stack.tracker.GetMyContextFromRoot(context))[2] > 0.5
+            done = plan_done(progress_port.Eval(stack.tracker.GetMyContextFromRoot(context)))
             if progress:
                 print(f"\rdemo {scene.name}: t = {context.get_time():5.1f} s, "
                       f"views {len(stack.log)}/{plan.num_views}", end="", flush=True)

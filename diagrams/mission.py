@@ -33,7 +33,7 @@ from gainfield import __version__
 from gainfield.control import TrackerLimits
 from gainfield.nerf import Nerf, config_for_scene, field_box
 from gainfield.planner import GainFieldPlanner, PlannerConfig
-from gainfield.scene import Scene, load_scene
+from gainfield.scene import Scene, check_map_memory, load_scene
 from gainfield.tsdf import TsdfVolume
 from gainfield.diagrams.flight import add_flight_stack, initial_state
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
@@ -77,6 +77,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     every value it runs with is in ``Mission.scenario``, nothing is scaled behind it."""
     validate(s)
     scene = load_scene(s.scene, overrides=s.scene_overrides or None, up_axis=s.up_axis or None)
+    check_map_memory(scene)
     s = resolve_scenario(s, scene)
     camera = scene.camera_model()
     if s.image_scale != 1.0:

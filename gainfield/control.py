@@ -80,7 +80,18 @@ class ReferenceTrajectory:
     """A piecewise-quintic reference through waypoints, from a start state at ``t0``.
 
     ``sample(t)`` returns (p, v, a, yaw, yaw_rate, pitch) at simulated time t.
+
+    Immutable once built (nothing assigns to it after ``__init__``), so a copy may share
+    it: ``copy.deepcopy`` returns the same object.  The tracker keeps its current leg in
+    abstract state, which Drake deep-copies at every 50 Hz update; the leg changes only
+    when a leg ends, and sharing it makes the copy cost nothing.
     """
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
 
     def __init__(self, t0: float, p0, v0, a0, yaw0: float, pitch0: float,
                  waypoints: list[Waypoint], limits: TrackerLimits):

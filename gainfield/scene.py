@@ -289,6 +289,7 @@ class Scene:
         self.source = source
         self.parts = parts
         self._mesh = mesh
+        self.where = source   # how errors name the scene (its file, with its overrides)
         self._proximity = None
         self._raycaster = None
         self._bodies = None
@@ -568,7 +569,7 @@ def load_scene(path_or_name: str | os.PathLike, overrides: str | os.PathLike | N
     scene = Scene(config, geometry, parts, mesh)
     where = f"{path} (with overrides {overrides})" if overrides is not None else path
     _validate(scene, where)
-    _check_memory(scene, where)
+    scene.where = where
     if check_start:
         _check_start(scene, where)
     return scene
@@ -595,9 +596,11 @@ def _machine_memory() -> int:
         return 16 << 30
 
 
-def _check_memory(scene: Scene, where) -> None:
+def check_map_memory(scene: Scene) -> None:
     """Refuses a scene whose coarse map would not fit in memory (a 1 mm mesh gets voxels of
-    33 microns and would ask for TiB), naming the figure and the knobs."""
+    33 microns and would ask for TiB), naming the figure and the knobs.  Called before a
+    mission builds its map (rendering a scene needs no map, so loading does not check)."""
+    where = scene.where
     c = scene.config
     if not c.planning.l_res > 0:
         raise SceneError(f"{where}: planning.l_res must be positive, got {c.planning.l_res}")

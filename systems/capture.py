@@ -1,6 +1,6 @@
 """Capture: takes a keyframe when the vehicle holds a planned view within tolerance.
 
-Inputs: ``state`` (12), ``active_view`` (6, from the tracker), ``color_image``
+Inputs: ``state`` (12), ``active_view`` (an ActiveView, from the tracker), ``color_image``
 (ImageRgba8U), ``depth_image`` (ImageDepth32F, with noise), ``camera_pose``
 (RigidTransform X_WC of the sensor, the pose the vehicle really has).
 Outputs: ``keyframes`` (a :class:`~gainfield.plan.Handle` to the shared
@@ -25,6 +25,7 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 from gainfield.camera import CameraModel
 from gainfield.keyframe import Keyframe
 from gainfield.plan import Handle, KeyframeLog
+from gainfield.systems.trajectory_tracker import ActiveView
 
 
 @dataclasses.dataclass
@@ -45,7 +46,7 @@ class Capture(LeafSystem):
         self._on_capture = on_capture
         w, h = camera.width, camera.height
         self.state_input = self.DeclareVectorInputPort("state", 12)
-        self.view_input = self.DeclareVectorInputPort("active_view", 6)
+        self.view_input = self.DeclareVectorInputPort("active_view", len(ActiveView._fields))
         self.color_input = self.DeclareAbstractInputPort("color_image",
                                                          AbstractValue.Make(ImageRgba8U(w, h)))
         self.depth_input = self.DeclareAbstractInputPort("depth_image",
@@ -67,21 +68,22 @@ class Capture(LeafSystem):
 
     def holding(self, state: np.ndarray, view: np.ndarray) -> bool:
         """True when the vehicle is within tolerance of the view being held."""
-        if view[0] < 0:
+        view = ActiveView(view)
+        if view.number < 0:
             return False
-        dp = float(np.linalg.norm(state[:3] - view[1:4]))
-        dyaw = abs((state[5] - view[4] + math.pi) % (2 * math.pi) - math.pi)
+        dp = float(np.linalg.norm(state[:3] - np.array([view.x, view.y, view.z])))
+        dyaw = abs((state[5] - view.yaw + math.pi) % (2 * math.pi) - math.pi)
         speed = float(np.linalg.norm(state[6:9]))
         return (dp < self._tol.position and math.degrees(dyaw) < self._tol.yaw_deg
                 and speed < self._tol.speed)
 
     def CaptureIfHolding(self, context, discrete_state):
         count, last = context.get_discrete_state(self._count_index).get_value()
-        view = self.view_input.Eval(context)
-        if view[0] < 0 or view[0] == last:
+        view = ActiveView(self.view_input.Eval(context))
+        if view.number < 0 or view.number == last:
             return
         state = self.state_input.Eval(context)
-        if not self.holding(state, view):
+        if not self.holding(state, view[:]):
             return
         color = self.color_input.Eval(context)
         depth = self.depth_input.Eval(context)
@@ -93,7 +95,7 @@ class Capture(LeafSystem):
         if self._on_capture is not None:
             self._on_capture(keyframe)
         discrete_state.get_mutable_vector(self._count_index).SetFromVector(
-            [float(len(self.log)), view[0]])
+            [float(len(self.log)), view.number])
 
     def CalcLog(self, context, output):
         output.set_value(Handle(self.log, len(self.log)))

@@ -1,7 +1,7 @@
 """GainFieldPlanner: plans view paths in closed loop (Algorithm 1 of the paper).
 
 Inputs: ``state`` (12), ``occupancy_map`` (Handle to the TsdfVolume), ``nerf_field``
-(Handle to the Nerf), ``plan_progress`` (3, from the tracker: plan id, views done, done).
+(Handle to the Nerf), ``plan_progress`` (a PlanProgress, from the tracker).
 Outputs: ``plan`` (a :class:`~gainfield.plan.Plan`) and ``planner_diagnostics`` (a Handle
 to the list of :class:`~gainfield.planner.StepResult`, one per planning step).
 
@@ -30,6 +30,7 @@ from gainfield.control import Waypoint
 from gainfield.plan import Handle, Plan
 from gainfield.planner import GainFieldPlanner as PlannerCore
 from gainfield.planner import StepResult
+from gainfield.systems.trajectory_tracker import PlanProgress
 
 
 @dataclasses.dataclass
@@ -74,7 +75,7 @@ class GainFieldPlannerSystem(LeafSystem):
         self.state_input = self.DeclareVectorInputPort("state", 12)
         self.map_input = self.DeclareAbstractInputPort("occupancy_map", AbstractValue.Make(Handle()))
         self.nerf_input = self.DeclareAbstractInputPort("nerf_field", AbstractValue.Make(Handle()))
-        self.progress_input = self.DeclareVectorInputPort("plan_progress", 3)
+        self.progress_input = self.DeclareVectorInputPort("plan_progress", len(PlanProgress._fields))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self.Replan)
         st = {self.abstract_state_ticket(self._state_index)}
         self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(Plan()), self.CalcPlan,
@@ -122,9 +123,9 @@ class GainFieldPlannerSystem(LeafSystem):
     # -- events --------------------------------------------------------------------------------
     def Replan(self, context, state):
         ps = copy.copy(context.get_abstract_state(self._state_index).get_value())
-        progress = self.progress_input.Eval(context)
-        current_done = (ps.plan.plan_id == 0) or (int(progress[0]) == ps.plan.plan_id
-                                                 and progress[2] > 0.5)
+        progress = PlanProgress(self.progress_input.Eval(context))
+        current_done = (ps.plan.plan_id == 0) or (int(progress.plan_id) == ps.plan.plan_id
+                                                 and progress.done > 0.5)
         if not current_done or ps.plan.status.startswith("done"):
             return
         budget_left = self.view_budget - ps.views_planned

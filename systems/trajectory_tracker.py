@@ -2,9 +2,10 @@
 
 Inputs: ``state`` (12), ``plan`` (abstract :class:`~gainfield.plan.Plan`), and
 ``capture_count`` (1, keyframes captured so far).  Outputs: ``rotor_thrusts`` (4, N),
-``gimbal_pitch`` (1, rad), ``active_view`` (6: view number or -1, x, y, z, yaw, pitch of
-the view being held) and ``plan_progress`` (3: plan id, views captured in this plan,
-1 when the plan is done).
+``gimbal_pitch`` (1, rad), ``active_view`` (an :data:`ActiveView`: the running number of
+the view being held, or -1 when none, and its x, y, z, yaw, pitch) and ``plan_progress``
+(a :data:`PlanProgress`: plan id, views done in this plan, done = 1 when it is finished).
+Read them by name: ``ActiveView(port.Eval(context)).number``.
 
 A 50 Hz unrestricted update runs a small state machine over the plan's waypoints: fly a
 leg (a quintic that starts from the current reference state, see gainfield.control),
@@ -21,6 +22,7 @@ import copy
 import dataclasses
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
@@ -28,6 +30,27 @@ from gainfield.control import (GeometricController, ReferenceTrajectory, Tracker
                                hold_trajectory)
 from gainfield.plan import KeyframeLog, Plan
 from gainfield.vehicle import QuadrotorParams
+
+
+ActiveView = namedview("ActiveView", ["number", "x", "y", "z", "yaw", "pitch"])
+"""The view being held: ``number`` < 0 means none (the other fields are then 0)."""
+
+PlanProgress = namedview("PlanProgress", ["plan_id", "views_done", "done"])
+"""Progress through the current plan: ``done`` is 1 when every waypoint was flown."""
+
+
+def no_view() -> ActiveView:
+    v = ActiveView.Zero()
+    v.number = -1.0
+    return v
+
+
+def view_held(view) -> bool:
+    return ActiveView(view).number >= 0
+
+
+def plan_done(progress) -> bool:
+    return PlanProgress(progress).done > 0.5
 
 
 @dataclasses.dataclass
@@ -66,9 +89,9 @@ class TrajectoryTracker(LeafSystem):
             prerequisites_of_calc=tracker_state | {self.state_input.ticket(), self.time_ticket()})
         self.DeclareVectorOutputPort("gimbal_pitch", 1, self.CalcPitch,
                                      prerequisites_of_calc=tracker_state | {self.time_ticket()})
-        self.DeclareVectorOutputPort("active_view", 6, self.CalcActiveView,
+        self.DeclareVectorOutputPort("active_view", len(ActiveView._fields), self.CalcActiveView,
                                      prerequisites_of_calc=tracker_state | {self.time_ticket()})
-        self.DeclareVectorOutputPort("plan_progress", 3, self.CalcProgress,
+        self.DeclareVectorOutputPort("plan_progress", len(PlanProgress._fields), self.CalcProgress,
                                      prerequisites_of_calc=tracker_state)
 
     # -- helpers ---------------------------------------------------------------------------
@@ -141,11 +164,16 @@ class TrajectoryTracker(LeafSystem):
     def CalcActiveView(self, context, output):
         ts = self._tstate(context)
         if ts.view_number < 0 or ts.leg is None:
-            output.SetFromVector([-1.0, 0, 0, 0, 0, 0])
+            output.SetFromVector(no_view()[:])
             return
         w = ts.leg.waypoints[-1]
-        output.SetFromVector([float(ts.view_number), *w.position, w.yaw, w.pitch])
+        view = ActiveView([float(ts.view_number), *w.position, w.yaw, w.pitch])
+        output.SetFromVector(view[:])
 
     def CalcProgress(self, context, output):
         ts = self._tstate(context)
-        output.SetFromVector([float(ts.plan_id), float(ts.views_done), 1.0 if ts.done else 0.0])
+        progress = PlanProgress.Zero()
+        progress.plan_id = float(ts.plan_id)
+        progress.views_done = float(ts.views_done)
+        progress.done = 1.0 if ts.done else 0.0
+        output.SetFromVector(progress[:])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gainfield.scene import SceneError, SceneWarning, load_scene
+from gainfield.scene import SceneError, SceneWarning, check_map_memory, load_scene
 
 
 def _box_obj(path, extents=(1.0, 1.0, 1.0), offset=(0.0, 0.0, 0.5), header=b""):
@@ -53,7 +53,13 @@ def test_a_millimetre_mesh_is_refused_with_the_memory_figure_and_the_knob(tmp_pa
     tiny = _box_obj(tmp_path / "tiny.obj", extents=(0.001, 0.001, 0.001), offset=(0, 0, 0.0005))
     with pytest.raises(SceneError, match=r"tiny.obj: the coarse map would need .* GiB .* raise "
                                          r"planning.l_res"):
-        load_scene(tiny)
+        check_map_memory(load_scene(tiny))  # loading alone is fine: rendering needs no map
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "gainfield.diagrams.cli", "mission", "--quick",
+                        "--scene", str(tiny), "--out", str(out), "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "the coarse map would need" in r.stderr, r.stderr
+    assert not out.exists()
 
 
 def test_degenerate_and_non_finite_meshes_name_the_problem(tmp_path):
