@@ -119,15 +119,14 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
             print()
         stack.trace.finish(context.get_time())
         summary = _write_results(out, scene, stack, meshcat, context.get_time(),
-                                 time.perf_counter() - wall0, plan.num_views)
+                                 time.perf_counter() - wall0, plan.num_views, stack.trajectory(context))
     return summary
 
 
 def _write_results(out: Path, scene: Scene, stack, meshcat, sim_time: float, wall: float,
-                   planned: int) -> dict:
+                   planned: int, traj: np.ndarray) -> dict:
     for kf in stack.log.keyframes:
         kf.save(out / "keyframes")
-    traj = stack.trace.trajectory()
     np.savetxt(out / "trajectory.csv", traj, delimiter=",", header="t,x,y,z", comments="",
                fmt="%.5f")
     replay = write_replay(meshcat, out / "replay.html")

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.math import RigidTransform
+from pydrake.systems.primitives import LogVectorOutput
 from pydrake.systems.sensors import RgbdSensor
 
 from gainfield.camera import CameraModel
@@ -42,6 +45,13 @@ class FlightStack:
     log: KeyframeLog
     camera: CameraModel
     params: QuadrotorParams
+    logger: object = None   # VectorLogSink of the plant's state (the flown trajectory)
+
+    def trajectory(self, root_context) -> np.ndarray:
+        """(N, 4): time, x, y, z of the flown trajectory, as logged."""
+        log = self.logger.FindLog(root_context)
+        return np.column_stack([log.sample_times(), log.data()[:3].T]) if log.num_samples() else \
+            np.zeros((0, 4))
 
 
 def add_flight_stack(builder, scene: Scene, camera: CameraModel | None = None,
@@ -98,6 +108,8 @@ def add_flight_stack(builder, scene: Scene, camera: CameraModel | None = None,
     builder.Connect(sensor.body_pose_in_world_output_port(), capture.pose_input)
     builder.Connect(capture.GetOutputPort("capture_count"), tracker.capture_input)
 
+    logger = LogVectorOutput(plant.get_output_port(0), builder, publish_period=0.1)
+    logger.set_name("trajectory_log")
     trace = builder.AddSystem(TraceVisualizer(meshcat, recording=recording))
     trace.set_name("trace")
     builder.Connect(plant.get_output_port(0), trace.state_input)
@@ -106,7 +118,7 @@ def add_flight_stack(builder, scene: Scene, camera: CameraModel | None = None,
             builder, scene_graph, meshcat,
             MeshcatVisualizerParams(publish_period=publish_period, role=Role.kIllustration))
     return FlightStack(scene_graph, plant, geometry, sensor, noise_system, tracker, capture,
-                       trace, log, camera, params)
+                       trace, log, camera, params, logger)
 
 
 def initial_state(scene: Scene):

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder
 
 from gainfield import __version__
 from gainfield.control import TrackerLimits
@@ -41,6 +41,8 @@ from gainfield.diagrams.scenario import Scenario, resolve_scenario, scene_scale,
 from gainfield.systems.capture import CaptureTolerance
 from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
 from gainfield.systems.mission_monitor import MissionMonitor
+from gainfield.systems.mission_recorder import MissionRecorder
+from gainfield.systems.plan_visualizer import PlanVisualizer
 from gainfield.systems.nerf_trainer import NerfTrainer
 from gainfield.systems.tsdf_mapper import TsdfMapper
 
@@ -55,6 +57,7 @@ class Mission:
     trainer: NerfTrainer
     planner: GainFieldPlannerSystem
     monitor: MissionMonitor
+    recorder: MissionRecorder
     meshcat: object
     view_budget: int
     per_step: list = dataclasses.field(default_factory=list)
@@ -124,12 +127,26 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     builder.Connect(planner.GetOutputPort("plan"), stack.tracker.plan_input)
 
     monitor = builder.AddSystem(MissionMonitor(scene.clearance,
-                                               collision_radius=0.5 * scene.config.vehicle_clearance))
+                                               collision_radius=0.5 * scene.config.vehicle_clearance,
+                                               view_budget=budget))
     monitor.set_name("mission_monitor")
     builder.Connect(stack.plant.get_output_port(0), monitor.state_input)
+    builder.Connect(stack.capture.GetOutputPort("capture_count"), monitor.capture_input)
+    builder.Connect(stack.tracker.GetOutputPort("plan_progress"), monitor.progress_input)
+    builder.Connect(planner.GetOutputPort("plan"), monitor.plan_input)
+
+    recorder = builder.AddSystem(MissionRecorder(period=1.0))
+    recorder.set_name("mission_recorder")
+    builder.Connect(stack.capture.GetOutputPort("keyframes"), recorder.keyframes_input)
+    builder.Connect(planner.GetOutputPort("planner_diagnostics"), recorder.diagnostics_input)
+    if meshcat is not None:
+        drawer = builder.AddSystem(PlanVisualizer(meshcat, point_size=0.06 * scene_scale(scene)))
+        drawer.set_name("plan_visualizer")
+        builder.Connect(planner.GetOutputPort("planner_diagnostics"), drawer.diagnostics_input)
+        builder.Connect(mapper.GetOutputPort("occupancy_map"), drawer.map_input)
     diagram = builder.Build()
     diagram.set_name("gainfield_mission")
-    return Mission(s, scene, diagram, stack, mapper, trainer, planner, monitor, meshcat, budget)
+    return Mission(s, scene, diagram, stack, mapper, trainer, planner, monitor, recorder, meshcat, budget)
 
 
 def _seed_everything(seed: int, threads: int) -> None:
@@ -213,53 +230,39 @@ def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: 
     prepare_results_folder(out, overwrite)
     frame_scene(meshcat, m.scene)
     _write_running(out, m, "flight")
-    saved_keyframes = 0
     simulator = Simulator(m.diagram)
     context = simulator.get_mutable_context()
     m.stack.plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(m.scene))
-    simulator.set_monitor(collision_monitor(m.monitor))
     meshcat.StartRecording(frames_per_second=10.0)
     wall0 = time.perf_counter()
-    status = "running"
     error = None
     bar = _progress(progress, m.view_budget)
-    drawn = 0
-    evaluated_steps = 0
+
+    def on_keyframes(new, t):  # on disk as captured: a killed run keeps them
+        for kf in new:
+            kf.save(out / "keyframes")
+        _write_running(out, m, "flight", simulated_time_s=t)
+
+    def on_steps(steps, t):
+        every = max(1, s.evaluation.per_step_every)
+        done = m.per_step[-1]["step"] if m.per_step else 0
+        if s.evaluation.per_step and steps // every > done // every:
+            m.per_step.append(_step_evaluation(m, steps))
+
+    def on_tick(captured, steps, t):
+        plan = m.planner.GetOutputPort("plan").Eval(m.planner.GetMyContextFromRoot(context))
+        bar(captured, t, steps, plan.status)
+
+    m.recorder.set_callbacks(on_keyframes, on_steps, on_tick)
     try:
         simulator.Initialize()
-        plan_port = m.planner.GetOutputPort("plan")
-        prog_port = m.stack.tracker.GetOutputPort("plan_progress")
-        while True:
-            t = context.get_time()
-            if t >= s.sim_time_limit:
-                status = "simulated-time limit"
-                break
-            simulator.AdvanceTo(min(s.sim_time_limit, t + 1.0))
-            if m.monitor.collided:
-                status = "collision"
-                break
-            while len(m.planner.results) > drawn:
-                _draw_step(meshcat, m, drawn, context.get_time())
-                drawn += 1
-            steps = len(m.planner.results)
-            if (s.evaluation.per_step and steps > evaluated_steps
-                    and steps % max(1, s.evaluation.per_step_every) == 0):
-                m.per_step.append(_step_evaluation(m, steps))
-                evaluated_steps = steps
-            if len(m.stack.log) > saved_keyframes:  # on disk as captured: a killed run keeps them
-                for kf in m.stack.log.keyframes[saved_keyframes:]:
-                    kf.save(out / "keyframes")
-                saved_keyframes = len(m.stack.log)
-                _write_running(out, m, "flight", simulated_time_s=context.get_time())
-            plan = plan_port.Eval(m.planner.GetMyContextFromRoot(context))
-            done = prog_port.Eval(m.stack.tracker.GetMyContextFromRoot(context))[2] > 0.5
-            bar(len(m.stack.log), context.get_time(), len(m.planner.results), plan.status)
-            if len(m.stack.log) >= m.view_budget and done:
-                status = "view budget captured"
-                break
-            if plan.status.startswith("done") and done:
-                status = "planner finished: " + plan.status
-                break
+        # The whole flight is one AdvanceTo: the MissionMonitor ends it (collision, budget
+        # captured, planner finished); otherwise it runs to the simulated-time limit.
+        result = simulator.AdvanceTo(s.sim_time_limit)
+        if result.reason() == result.ReturnReason.kReachedTerminationCondition and m.monitor.outcome:
+            status = m.monitor.outcome
+        else:
+            status = "simulated-time limit"
     except KeyboardInterrupt:
         status = "interrupted"
     except Exception as e:  # noqa: BLE001 - a crashed mission keeps what it captured
@@ -268,23 +271,11 @@ def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: 
     sim_time = context.get_time()
     flight_wall = time.perf_counter() - wall0
     m.stack.trace.finish(sim_time)
-    for k in range(drawn, len(m.planner.results)):
-        _draw_step(meshcat, m, k, sim_time)
-    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat, saved_keyframes)
+    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat,
+                             m.recorder.saved, m.stack.trajectory(context))
     if progress:
         print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
     return results
-
-
-def collision_monitor(monitor: MissionMonitor):
-    """The simulator monitor that ends the simulation at the first collision the
-    MissionMonitor records (AdvanceTo returns there; what was captured is kept)."""
-    def check(context):
-        if monitor.collided:
-            return EventStatus.ReachedTermination(monitor, "collision")
-        return EventStatus.Succeeded()
-
-    return check
 
 
 def _progress(enabled: bool, budget: int):
@@ -300,44 +291,6 @@ def _progress(enabled: bool, budget: int):
         bar.refresh()
 
     return update
-
-
-def _cloud(points: np.ndarray, rgb: np.ndarray):
-    from pydrake.perception import BaseField, Fields, PointCloud
-
-    cloud = PointCloud(len(points), Fields(BaseField.kXYZs | BaseField.kRGBs))
-    cloud.mutable_xyzs()[:] = points.T
-    cloud.mutable_rgbs()[:] = rgb.T
-    return cloud
-
-
-def _draw_step(meshcat, m: Mission, k: int, t: float) -> None:
-    """Step k's planned path, candidate views coloured by gain and the occupancy map as it
-    was, shown in the replay from time t on (the previous map is hidden then)."""
-    import matplotlib
-    from pydrake.geometry import Rgba
-
-    r = m.planner.results[k]
-    base = f"/plans/step_{k:03d}"
-    if len(r.path) > 1:
-        meshcat.SetLine(f"{base}/path", r.path.T, 4.0, Rgba(1.0, 0.2, 0.2, 1.0))
-    if r.samples is not None and len(r.samples):
-        cmap = matplotlib.colormaps["viridis"]
-        rgb = (255 * np.array([cmap(float(g))[:3] for g in r.sample_gains])).astype(np.uint8)
-        meshcat.SetObject(f"{base}/candidates", _cloud(r.samples, rgb),
-                          point_size=0.06 * scene_scale(m.scene))
-    vol = m.mapper.volume
-    occ = np.argwhere(vol.states() == 2)
-    if len(occ):
-        pts = vol.centers(occ)
-        z = (pts[:, 2] - pts[:, 2].min()) / max(1e-6, np.ptp(pts[:, 2]))
-        rgb = (255 * np.stack([0.3 + 0.6 * z, 0.3 + 0.2 * z, 0.9 - 0.5 * z], axis=1)).astype(np.uint8)
-        meshcat.SetObject(f"/map/step_{k:03d}", _cloud(pts, rgb), point_size=vol.voxel_size)
-    for path in (base, f"/map/step_{k:03d}"):
-        meshcat.SetProperty(path, "visible", False, 0.0)
-        meshcat.SetProperty(path, "visible", True, t)
-    if k > 0:
-        meshcat.SetProperty(f"/map/step_{k - 1:03d}", "visible", False, t)
 
 
 def _evaluation(m: Mission, subset: int = 0):
@@ -390,11 +343,10 @@ def _evaluate(m: Mission, out: Path) -> dict:
 
 
 def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, flight_wall: float,
-                   meshcat, saved_keyframes: int = 0) -> dict:
+                   meshcat, saved_keyframes: int, traj: np.ndarray) -> dict:
     s = m.scenario
     for kf in m.stack.log.keyframes[saved_keyframes:]:
         kf.save(out / "keyframes")
-    traj = m.stack.trace.trajectory()
     np.savetxt(out / "trajectory.csv", traj, delimiter=",", header="t,x,y,z", comments="", fmt="%.5f")
     steps = [{"status": r.status, **{k: round(v, 4) for k, v in r.timing.items()},
               "N_query": r.n_query, "fit_r2": r.fit_r2, "expansions": r.expansions,
@@ -428,11 +380,9 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
     # stored run can be trained on and scored later (``gainfield evaluate``).  A second
     # Ctrl-C during the final training or evaluation keeps everything written so far.
     result["interrupted"] = status == "interrupted"
-    if m.trainer.nerf.keyframes and status not in ("error", "interrupted"):
-        t = time.perf_counter()
+    if m.stack.log.keyframes and status not in ("error", "interrupted"):
         try:
-            m.trainer.train_now(s.nerf.final_iterations)
-            wall["final_training_s"] = time.perf_counter() - t
+            wall["final_training_s"] = _final_training(m)
             t = time.perf_counter()
             try:
                 if s.evaluation.per_step:
@@ -461,6 +411,18 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
     write_replay(meshcat, out / "replay.html")
     (out / "metrics.json").write_text(json.dumps(result, indent=2, default=float))
     return result
+
+
+def _final_training(m: Mission) -> float:
+    """After the flight: the keyframes captured since the trainer's and the mapper's last
+    scheduled update (the last views: the flight ends within 50 ms of the last capture)
+    are added to the NeRF and fused into the map, then the NeRF trains
+    ``nerf.final_iterations`` more steps.  Returns its wall time."""
+    t = time.perf_counter()
+    m.trainer.ingest(m.stack.log)
+    m.mapper.fuse(m.stack.log)
+    m.trainer.train_now(m.scenario.nerf.final_iterations)
+    return time.perf_counter() - t
 
 
 def _versions() -> dict:

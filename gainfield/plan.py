@@ -65,12 +65,18 @@ class KeyframeLog:
     def append(self, keyframe: Keyframe) -> None:
         self.keyframes.append(keyframe)
 
-    def since(self, count: int) -> list[Keyframe]:
-        return self.keyframes[count:]
+    def since(self, count: int, upto: int | None = None) -> list[Keyframe]:
+        """The keyframes from ``count`` on (up to ``upto``, exclusive: the count a
+        Context holds, so a consumer sees the log as of its Context, not later captures)."""
+        return self.keyframes[count:upto]
 
     def clear(self) -> None:
         self.keyframes.clear()
         self.missed.clear()
+
+
+class StaleHandleError(RuntimeError):
+    """A Handle read from a Context whose version of a shared object is not the object's."""
 
 
 class Handle:
@@ -79,7 +85,11 @@ class Handle:
 
     Drake copies port values (and deep-copies Python abstract values); a Handle's copies
     share the referenced object, so passing a map or a model between systems costs
-    nothing.  Consumers must not modify ``obj``; ``version`` tells them when it changed.
+    nothing.  Consumers must not modify ``obj``.  ``version`` comes from the producer's
+    Context (its state), so an output is a function of the Context: an append-only log
+    is read up to that version (``KeyframeLog.since(n, upto=version)``), and an object
+    that changes in place (the map, the NeRF) is read with :meth:`get`, which refuses a
+    Context from another time rather than silently hand out the object as it is now.
     """
 
     __slots__ = ("obj", "version")
@@ -93,6 +103,15 @@ class Handle:
 
     def __deepcopy__(self, memo):
         return Handle(self.obj, self.version)
+
+    def get(self):
+        """``obj``, checked to be at this Handle's version (objects with a ``version``)."""
+        current = getattr(self.obj, "version", None)
+        if current is not None and current != self.version:
+            raise StaleHandleError(f"{type(self.obj).__name__} is at version {current}, the Context "
+                                   f"holds {self.version}: the object is shared, not copied, and only "
+                                   f"the Context of the present can read it")
+        return self.obj
 
     def __repr__(self):
         return f"Handle({type(self.obj).__name__}, version={self.version})"

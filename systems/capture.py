@@ -98,7 +98,8 @@ class Capture(LeafSystem):
             [float(len(self.log)), view.number])
 
     def CalcLog(self, context, output):
-        output.set_value(Handle(self.log, len(self.log)))
+        count = int(context.get_discrete_state(self._count_index).get_value()[0])
+        output.set_value(Handle(self.log, count))  # the log as of this Context (append-only)
 
     def CalcCount(self, context, output):
         output.SetFromVector([context.get_discrete_state(self._count_index).get_value()[0]])

@@ -61,7 +61,8 @@ def seed_views(p0: np.ndarray, center: np.ndarray, count: int, spread: float,
 
 class GainFieldPlannerSystem(LeafSystem):
     def __init__(self, core: PlannerCore, view_budget: int, start_position, seed_count: int = 5,
-                 seed_spread: float = 0.5, period: float = 0.25, indoor: bool = False):
+                 seed_spread: float = 0.5, period: float = 0.25, offset: float = 0.01,
+                 indoor: bool = False):
         super().__init__()
         self.core = core
         self.view_budget = int(view_budget)
@@ -76,7 +77,10 @@ class GainFieldPlannerSystem(LeafSystem):
         self.map_input = self.DeclareAbstractInputPort("occupancy_map", AbstractValue.Make(Handle()))
         self.nerf_input = self.DeclareAbstractInputPort("nerf_field", AbstractValue.Make(Handle()))
         self.progress_input = self.DeclareVectorInputPort("plan_progress", len(PlanProgress._fields))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self.Replan)
+        # Event order, explicit: the planner reads the map and the NeRF, which their systems
+        # change in place (members, not state) at multiples of 0.1 s and 1 s; offset by
+        # 10 ms it never fires on their ticks, so it always sees them as the Context says.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset, self.Replan)
         st = {self.abstract_state_ticket(self._state_index)}
         self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(Plan()), self.CalcPlan,
                                        prerequisites_of_calc=st)
@@ -131,8 +135,8 @@ class GainFieldPlannerSystem(LeafSystem):
         budget_left = self.view_budget - ps.views_planned
         new_id = ps.plan.plan_id + 1
         x = self.state_input.Eval(context)
-        vol = self.map_input.Eval(context).obj
-        nerf = self.nerf_input.Eval(context).obj
+        vol = self.map_input.Eval(context).get()
+        nerf = self.nerf_input.Eval(context).get()
         if budget_left <= 0:
             ps.plan = Plan(new_id, [], "done")
         elif ps.plan.plan_id == 0:
@@ -166,4 +170,5 @@ class GainFieldPlannerSystem(LeafSystem):
         output.set_value(context.get_abstract_state(self._state_index).get_value().plan)
 
     def CalcDiagnostics(self, context, output):
-        output.set_value(Handle(self.results, len(self.results)))
+        steps = context.get_abstract_state(self._state_index).get_value().steps
+        output.set_value(Handle(self.results, steps))  # append-only: results[:steps]

@@ -44,6 +44,15 @@ class NerfTrainer(LeafSystem):
         self.nerf = self._make_nerf()
         self.train_seconds = 0.0
 
+    def ingest(self, log) -> int:
+        """Adds the keyframes of ``log`` the model has not got yet (those captured after the
+        last scheduled update, e.g. the mission's last views, before the final training);
+        returns how many."""
+        new = log.since(len(self.nerf.keyframes))
+        for kf in new:
+            self.nerf.add_keyframe(kf)
+        return len(new)
+
     def train_now(self, iterations: int) -> None:
         """Extra training outside the schedule (e.g. before the final evaluation)."""
         t = time.perf_counter()
@@ -53,11 +62,11 @@ class NerfTrainer(LeafSystem):
 
     def Train(self, context, discrete_state):
         ingested = int(context.get_discrete_state(self._stats_index).get_value()[0])
-        log = self.keyframes_input.Eval(context).obj
-        if log is not None:
-            for kf in log.since(ingested):
+        handle = self.keyframes_input.Eval(context)
+        if handle.obj is not None:
+            for kf in handle.obj.since(ingested, upto=handle.version):
                 self.nerf.add_keyframe(kf)
-            ingested = len(log)
+            ingested = max(ingested, handle.version)
         if self.nerf.keyframes:
             self.train_now(self._iterations)
         n = self.nerf
@@ -65,7 +74,8 @@ class NerfTrainer(LeafSystem):
             [float(ingested), float(n.iteration), n.last_loss, n.last_psnr, float(n.skipped_steps)])
 
     def CalcField(self, context, output):
-        output.set_value(Handle(self.nerf, self.nerf.iteration))
+        iterations = int(context.get_discrete_state(self._stats_index).get_value()[1])
+        output.set_value(Handle(self.nerf, iterations))  # Handle.get() checks nerf.version
 
     def CalcStats(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._stats_index).get_value())

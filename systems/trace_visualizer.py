@@ -2,8 +2,8 @@
 
 Every ``period`` s it appends the vehicle position; every ``chunk`` points it adds a
 polyline segment ``/trace/<k>`` which, in a recording, becomes visible at the time it
-was flown, so the replay shows the trace growing behind the vehicle.  ``positions``
-keeps the whole flown trajectory (time, x, y, z) for the results.
+was flown, so the replay shows the trace growing behind the vehicle.  (The flown
+trajectory the results record is logged by a VectorLogSink: FlightStack.trajectory.)
 """
 
 from __future__ import annotations
@@ -54,7 +54,3 @@ class TraceVisualizer(LeafSystem):
         """Draws the last partial segment."""
         if self._meshcat is not None and len(self.samples) > self._segments * self._chunk:
             self._flush(t)
-
-    def trajectory(self) -> np.ndarray:
-        """(N, 4) array of time, x, y, z."""
-        return np.array(self.samples, float).reshape(-1, 4)

@@ -47,16 +47,27 @@ class TsdfMapper(LeafSystem):
         fused = context.get_discrete_state(self._fused_index).get_value()[0]
         handle = self.keyframes_input.Eval(context)
         log = handle.obj
-        if log is None or len(log) <= fused:
+        if log is None or handle.version <= fused:
             return
-        for kf in log.since(int(fused)):
+        for kf in log.since(int(fused), upto=handle.version):
             t = time.perf_counter()
             self.volume.integrate(kf.depth, kf.camera(), kf.X_WC)
             self.integration_ms.append(1000.0 * (time.perf_counter() - t))
-        discrete_state.get_mutable_vector(self._fused_index).SetFromVector([float(len(log))])
+        discrete_state.get_mutable_vector(self._fused_index).SetFromVector([float(handle.version)])
+
+    def fuse(self, log) -> int:
+        """Fuses the keyframes of ``log`` not fused yet (outside the schedule: the mission's
+        last views, before the final evaluation); returns how many."""
+        new = log.since(self.volume.version)
+        for kf in new:
+            t = time.perf_counter()
+            self.volume.integrate(kf.depth, kf.camera(), kf.X_WC)
+            self.integration_ms.append(1000.0 * (time.perf_counter() - t))
+        return len(new)
 
     def CalcMap(self, context, output):
-        output.set_value(Handle(self.volume, self.volume.version))
+        fused = int(context.get_discrete_state(self._fused_index).get_value()[0])
+        output.set_value(Handle(self.volume, fused))  # Handle.get() checks volume.version
 
     def CalcStats(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._fused_index).get_value())

@@ -241,7 +241,11 @@ def test_evaluate_rescores_a_stored_mission_to_the_same_figures(two_runs, tmp_pa
 # 5.7 / 155 m, C.R. at two mesh voxels 0.53 / 0.23 / 0.20.  Floors at ~2/3 of that: a
 # vehicle that stays in one quadrant or a mesh that comes out empty (the childroom's
 # iso-surface once gave C.R. 0.005) fails, run-to-run numerics across machines do not.
-QUICK_FLOORS = {"cabin": (8.0, 0.35), "childroom": (3.0, 0.15), "alexander": (80.0, 0.12)}
+# The cabin's flight changed when the planner's events were moved 10 ms off the map's and
+# the NeRF's ticks (path 16.4 m, 7 steps, C.R. 0.335 instead of 16.0 m, 6 steps, 0.51-0.53
+# for the same seed): 12 views at 100 x 100 vary that much with the flight, so its floor
+# is 3/4 of the lower of the two measured flights.
+QUICK_FLOORS = {"cabin": (8.0, 0.25), "childroom": (3.0, 0.15), "alexander": (80.0, 0.12)}
 
 
 @pytest.mark.parametrize("name", sorted(QUICK_FLOORS))

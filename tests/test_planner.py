@@ -475,7 +475,8 @@ def test_planner_system_stops_a_mission_that_cannot_move_instead_of_spending_its
                                     seed_count=1)
     ctx = system.CreateDefaultContext()
     system.state_input.FixValue(ctx, np.r_[0.0, -1.0, 1.0, np.zeros(9)])
-    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(hand_map(), 1)))
+    the_map = hand_map()
+    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(the_map, the_map.version)))
     system.nerf_input.FixValue(ctx, AbstractValue.Make(Handle(Model(), 1)))
     statuses = []
     for _ in range(8):

@@ -167,10 +167,9 @@ def test_capture_tolerance_wraps_yaw_at_pi():
 def test_mission_monitor_ends_the_simulation_at_a_collision():
     """The vehicle drifts towards a wall at x = 1 at 1 m/s from x = 0 (a stand-in plant:
     its state is x = t); with a 0.3 m collision radius the monitor records a collision at
-    t ~ 0.7 s and the mission's simulator monitor ends AdvanceTo there, not at 5 s."""
+    t ~ 0.7 s and its publish event ends AdvanceTo there, not at 5 s."""
     from pydrake.systems.primitives import Integrator
 
-    from gainfield.diagrams.mission import collision_monitor
     from gainfield.systems.mission_monitor import MissionMonitor
 
     builder = DiagramBuilder()
@@ -181,7 +180,6 @@ def test_mission_monitor_ends_the_simulation_at_a_collision():
                                                period=0.05))
     builder.Connect(plant.get_output_port(0), monitor.state_input)
     sim = Simulator(builder.Build())
-    sim.set_monitor(collision_monitor(monitor))
     sim.Initialize()
     status = sim.AdvanceTo(5.0)
     t = sim.get_context().get_time()
@@ -189,7 +187,8 @@ def test_mission_monitor_ends_the_simulation_at_a_collision():
     assert monitor.collision["time"] == pytest.approx(0.75, abs=0.051)
     assert monitor.collision["clearance"] < 0.3
     assert monitor.min_clearance == pytest.approx(monitor.collision["clearance"])
-    assert "collision" in status.FormatMessage()
+    assert "collision" in status.FormatMessage() and monitor.outcome == "collision"
+    assert status.reason() == status.ReturnReason.kReachedTerminationCondition
 
 
 def _tracker(view_timeout, captures):
