@@ -23,7 +23,7 @@ from gainfield.control import TrackerLimits
 from gainfield.control import Waypoint
 from gainfield.plan import Plan, circle_views, views_to_plan
 from gainfield.scene import Scene, load_scene
-from gainfield.diagrams.flight import add_flight_stack, initial_state
+from gainfield.diagrams.flight import FlightStation
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
 from gainfield.systems.trajectory_tracker import plan_done
 
@@ -86,29 +86,28 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
     from gainfield.diagrams.scenario import scene_motion_defaults
 
     d = scene_motion_defaults(scene)
-    stack = add_flight_stack(builder, scene, camera=camera, seed=seed, limits=limits,
-                             tolerance=CaptureTolerance(position=d["capture.position"],
-                                                        speed=d["capture.speed"]),
-                             meshcat=meshcat, recording=True)
+    stack = builder.AddSystem(FlightStation(scene, camera=camera, seed=seed, limits=limits,
+                                            tolerance=CaptureTolerance(position=d["capture.position"],
+                                                                       speed=d["capture.speed"]),
+                                            meshcat=meshcat, recording=True))
     plan = ring_plan(scene, views)
     source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))
     source.set_name("ring_plan")
-    builder.Connect(source.get_output_port(0), stack.tracker.plan_input)
+    builder.Connect(source.get_output_port(0), stack.GetInputPort("plan"))
     diagram = builder.Build()
 
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    plant_context = stack.plant.GetMyMutableContextFromRoot(context)
-    plant_context.SetContinuousState(initial_state(scene))
+    stack.set_initial_state(context)
     meshcat.StartRecording(frames_per_second=20.0)
     simulator.Initialize()
     limit = time_limit if time_limit is not None else 30.0 + 15.0 * views * max(1.0, limits.max_speed)
     wall0 = time.perf_counter()
-    progress_port = stack.tracker.GetOutputPort("plan_progress")
+    progress_port = stack.GetOutputPort("plan_progress")
     try:
         while context.get_time() < limit:
             simulator.AdvanceTo(context.get_time() + 0.5)
-            done = plan_done(progress_port.Eval(stack.tracker.GetMyContextFromRoot(context)))
+            done = plan_done(progress_port.Eval(stack.GetMyContextFromRoot(context)))
             if progress:
                 print(f"\rdemo {scene.name}: t = {context.get_time():5.1f} s, "
                       f"views {len(stack.log)}/{plan.num_views}", end="", flush=True)

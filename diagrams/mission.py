@@ -2,13 +2,15 @@
 
 Diagram (each box a LeafSystem; see the architecture note):
 
-    QuadrotorPlant -> VehicleGeometry -> SceneGraph -> RgbdSensor -> DepthNoise -> Capture
-    Capture.keyframes -> TsdfMapper.occupancy_map -> GainFieldPlanner.plan -> TrajectoryTracker
-    Capture.keyframes -> NerfTrainer.nerf_field --------^                      |
-    TrajectoryTracker.rotor_thrusts -> QuadrotorPlant      MissionMonitor (clearance)
+    FlightStation (diagrams/flight.py: QuadrotorPlant -> VehicleGeometry -> SceneGraph ->
+      RgbdSensor -> DepthNoise -> Capture; TrajectoryTracker -> rotor thrusts, gimbal)
+    station.keyframes -> TsdfMapper.occupancy_map -> GainFieldPlanner.plan -> station.plan
+    station.keyframes -> NerfTrainer.nerf_field --------^
+    station.state, capture_count, plan_progress + planner.plan -> MissionMonitor (ends it)
+    station.keyframes + planner.planner_diagnostics -> MissionRecorder, PlanVisualizer
 
-``run_mission`` simulates until the view budget is captured (or the planner runs out of
-candidates, or the simulated-time limit), then trains the NeRF ``final_iterations`` more
+``run_mission`` simulates with one ``AdvanceTo(sim_time_limit)``, which the MissionMonitor
+ends when the view budget is captured (or the planner is done, or at a collision), then trains the NeRF ``final_iterations`` more
 steps and evaluates: PSNR/SSIM on held-out views, Accuracy/Completion/C.R. of the NeRF
 surface, path length, timing.  An interruption (Ctrl-C, an error, a collision) still
 writes the keyframes, the trajectory and whatever results exist.
@@ -30,15 +32,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from gainfield import __version__
-from gainfield.control import TrackerLimits
 from gainfield.nerf import Nerf, config_for_scene, field_box
 from gainfield.planner import GainFieldPlanner, PlannerConfig
 from gainfield.scene import Scene, check_map_memory, load_scene
 from gainfield.tsdf import TsdfVolume
-from gainfield.diagrams.flight import add_flight_stack, initial_state
+from gainfield.diagrams.flight import MakeFlightStation
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
 from gainfield.diagrams.scenario import Scenario, resolve_scenario, scene_scale, validate
-from gainfield.systems.capture import CaptureTolerance
 from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
 from gainfield.systems.mission_monitor import MissionMonitor
 from gainfield.systems.mission_recorder import MissionRecorder
@@ -82,19 +82,12 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     scene = load_scene(s.scene, overrides=s.scene_overrides or None, up_axis=s.up_axis or None)
     check_map_memory(scene)
     s = resolve_scenario(s, scene)
-    camera = scene.camera_model()
-    if s.image_scale != 1.0:
-        camera = camera.scaled(s.image_scale)
-    limits = TrackerLimits(max_speed=s.tracker.max_speed, max_acceleration=s.tracker.max_acceleration,
-                           max_yaw_rate=s.tracker.max_yaw_rate, hold_time=s.tracker.hold_time)
-    tol = CaptureTolerance(position=s.capture.position, yaw_deg=s.capture.yaw_deg, speed=s.capture.speed)
     builder = DiagramBuilder()
-    stack = add_flight_stack(builder, scene, camera=camera, noise=s.depth_noise,
-                             seed=s.seed, limits=limits, tolerance=tol, meshcat=meshcat,
-                             recording=meshcat is not None, view_timeout=s.tracker.view_timeout)
+    stack = builder.AddSystem(MakeFlightStation(s, scene, meshcat))
+    camera = stack.camera
     mapper = builder.AddSystem(TsdfMapper(make_volume_factory(scene)))
     mapper.set_name("tsdf_mapper")
-    builder.Connect(stack.capture.GetOutputPort("keyframes"), mapper.keyframes_input)
+    builder.Connect(stack.GetOutputPort("keyframes"), mapper.keyframes_input)
 
     n = s.nerf
     nerf_cfg = config_for_scene(scene, seed=s.seed, rays_per_step=n.rays_per_step,
@@ -103,7 +96,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     box = field_box(scene)
     trainer = builder.AddSystem(NerfTrainer(lambda: Nerf(*box, nerf_cfg), n.period, n.iterations))
     trainer.set_name("nerf_trainer")
-    builder.Connect(stack.capture.GetOutputPort("keyframes"), trainer.keyframes_input)
+    builder.Connect(stack.GetOutputPort("keyframes"), trainer.keyframes_input)
 
     pp = s.planner
     pcfg = PlannerConfig.for_scene(scene, s.variant, n_loc=pp.n_loc, top_k=pp.top_k,
@@ -120,24 +113,24 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
         core, budget, p0, seed_count=pp.seed_views, seed_spread=0.4 * scene.config.planning.l_s,
         indoor=scene.config.kind == "indoor"))
     planner.set_name("gain_field_planner")
-    builder.Connect(stack.plant.get_output_port(0), planner.state_input)
+    builder.Connect(stack.GetOutputPort("state"), planner.state_input)
     builder.Connect(mapper.GetOutputPort("occupancy_map"), planner.map_input)
     builder.Connect(trainer.GetOutputPort("nerf_field"), planner.nerf_input)
-    builder.Connect(stack.tracker.GetOutputPort("plan_progress"), planner.progress_input)
-    builder.Connect(planner.GetOutputPort("plan"), stack.tracker.plan_input)
+    builder.Connect(stack.GetOutputPort("plan_progress"), planner.progress_input)
+    builder.Connect(planner.GetOutputPort("plan"), stack.GetInputPort("plan"))
 
     monitor = builder.AddSystem(MissionMonitor(scene.clearance,
                                                collision_radius=0.5 * scene.config.vehicle_clearance,
                                                view_budget=budget))
     monitor.set_name("mission_monitor")
-    builder.Connect(stack.plant.get_output_port(0), monitor.state_input)
-    builder.Connect(stack.capture.GetOutputPort("capture_count"), monitor.capture_input)
-    builder.Connect(stack.tracker.GetOutputPort("plan_progress"), monitor.progress_input)
+    builder.Connect(stack.GetOutputPort("state"), monitor.state_input)
+    builder.Connect(stack.GetOutputPort("capture_count"), monitor.capture_input)
+    builder.Connect(stack.GetOutputPort("plan_progress"), monitor.progress_input)
     builder.Connect(planner.GetOutputPort("plan"), monitor.plan_input)
 
     recorder = builder.AddSystem(MissionRecorder(period=1.0))
     recorder.set_name("mission_recorder")
-    builder.Connect(stack.capture.GetOutputPort("keyframes"), recorder.keyframes_input)
+    builder.Connect(stack.GetOutputPort("keyframes"), recorder.keyframes_input)
     builder.Connect(planner.GetOutputPort("planner_diagnostics"), recorder.diagnostics_input)
     if meshcat is not None:
         drawer = builder.AddSystem(PlanVisualizer(meshcat, point_size=0.06 * scene_scale(scene)))
@@ -232,7 +225,7 @@ def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: 
     _write_running(out, m, "flight")
     simulator = Simulator(m.diagram)
     context = simulator.get_mutable_context()
-    m.stack.plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(m.scene))
+    m.stack.set_initial_state(context)
     meshcat.StartRecording(frames_per_second=10.0)
     wall0 = time.perf_counter()
     error = None

@@ -48,6 +48,18 @@ def _frustum_edges(camera: CameraModel, depth: float):
 
 
 class VehicleGeometry(LeafSystem):
+    @staticmethod
+    def AddToBuilder(builder, state_port, scene_graph, camera: CameraModel,
+                     params: QuadrotorParams = QuadrotorParams(), **kwargs) -> "VehicleGeometry":
+        """Adds the vehicle's geometry to ``builder`` (as Drake's QuadrotorGeometry does):
+        registers it with ``scene_graph``, reads the plant's state from ``state_port``
+        and drives the frames' poses; the ``gimbal_pitch`` input is the caller's."""
+        geometry = builder.AddSystem(VehicleGeometry(scene_graph, camera, params, **kwargs))
+        geometry.set_name("vehicle_geometry")
+        builder.Connect(state_port, geometry.state_input)
+        builder.Connect(geometry.get_output_port(0), scene_graph.get_source_pose_port(geometry.source_id))
+        return geometry
+
     def __init__(self, scene_graph, camera: CameraModel,
                  params: QuadrotorParams = QuadrotorParams(), frustum_depth: float = 0.4,
                  airframe_scale: float = 1.0, pitch_limits=(-80.0, 60.0)):

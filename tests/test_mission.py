@@ -14,7 +14,7 @@ from pydrake.systems.primitives import ConstantValueSource
 from gainfield.config_io import ConfigError
 from gainfield.control import TrackerLimits, Waypoint
 from gainfield.plan import Plan
-from gainfield.diagrams.flight import add_flight_stack, initial_state
+from gainfield.diagrams.flight import FlightStation
 from gainfield.diagrams.mission import run_mission
 from gainfield.diagrams.scenario import Scenario, load_scenario
 
@@ -145,13 +145,13 @@ def _track(plan: Plan, t_end: float, limits=TrackerLimits()):
 
     scene = load_scene("cabin")
     builder = DiagramBuilder()
-    stack = add_flight_stack(builder, scene, camera=scene.camera_model().scaled(0.05), limits=limits)
+    stack = builder.AddSystem(FlightStation(scene, camera=scene.camera_model().scaled(0.05), limits=limits))
     src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))
-    builder.Connect(src.get_output_port(0), stack.tracker.plan_input)
+    builder.Connect(src.get_output_port(0), stack.GetInputPort("plan"))
     diagram = builder.Build()
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
-    stack.plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(initial_state(scene))
+    stack.set_initial_state(ctx)
     sim.Initialize()
     samples = []
     tracker_ctx = stack.tracker.GetMyContextFromRoot(ctx)
