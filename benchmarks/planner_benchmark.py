@@ -23,7 +23,7 @@ from gainfield.nerf import Nerf, config_for_scene, field_box
 from gainfield.planner import GainFieldPlanner, PlannerConfig, fit_gain_field
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
-from gainfield.diagrams.mission import make_volume_factory
+from gainfield.tsdf import make_volume_factory
 
 
 def main():

@@ -19,7 +19,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.common.value import AbstractValue
 
-from gainfield.control import TrackerLimits
+from gainfield.control import TrackerConfig
 from gainfield.control import Waypoint
 from gainfield.plan import Plan, circle_views, views_to_plan
 from gainfield.scene import Scene, load_scene
@@ -52,12 +52,12 @@ def ring_plan(scene: Scene, count: int):
     return Plan(1, waypoints)
 
 
-def scaled_limits(scene: Scene) -> TrackerLimits:
+def scaled_limits(scene: Scene) -> TrackerConfig:
     """The scene's tracker limits (scenario.scene_motion_defaults, as a mission flies it)."""
     from gainfield.diagrams.scenario import scene_motion_defaults
 
     d = scene_motion_defaults(scene)
-    return TrackerLimits(max_speed=d["tracker.max_speed"], max_acceleration=d["tracker.max_acceleration"])
+    return TrackerConfig(max_speed=d["tracker.max_speed"], max_acceleration=d["tracker.max_acceleration"])
 
 
 def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: int = 8,
@@ -81,13 +81,13 @@ def run_demo(scene_name: str = "cabin", out: str | Path = "runs/demo", views: in
     frame_scene(meshcat, scene)
     builder = DiagramBuilder()
     limits = scaled_limits(scene)
-    from gainfield.systems.capture import CaptureTolerance
+    from gainfield.systems.capture import CaptureConfig
 
     from gainfield.diagrams.scenario import scene_motion_defaults
 
     d = scene_motion_defaults(scene)
     stack = builder.AddSystem(FlightStation(scene, camera=camera, seed=seed, limits=limits,
-                                            tolerance=CaptureTolerance(position=d["capture.position"],
+                                            tolerance=CaptureConfig(position=d["capture.position"],
                                                                        speed=d["capture.speed"]),
                                             meshcat=meshcat, recording=True))
     plan = ring_plan(scene, views)

@@ -49,7 +49,7 @@ def _scenario_of(schema, data: dict):
 def load_run(run: str | Path, test_views: int | None = None, mesh_method: str | None = None):
     """A stored mission's (scenario, scene, keyframes, NeRF, coarse TSDF rebuilt from the
     keyframes, stored metrics); an :class:`EvaluateError` says what is missing."""
-    from gainfield.diagrams.mission import make_volume_factory
+    from gainfield.tsdf import make_volume_factory
     from gainfield.diagrams.scenario import Scenario
     from gainfield.keyframe import load_keyframes
     from gainfield.nerf import Nerf, field_box

@@ -30,13 +30,13 @@ from pydrake.systems.primitives import LogVectorOutput
 from pydrake.systems.sensors import RgbdSensor
 
 from gainfield.camera import CameraModel
-from gainfield.control import TrackerLimits
+from gainfield.control import TrackerConfig
 from gainfield.noise import noise_preset
 from gainfield.plan import KeyframeLog
 from gainfield.rendering import add_renderer, make_render_cameras, register_scene
 from gainfield.scene import Scene
-from gainfield.vehicle import QuadrotorParams, make_quadrotor_plant
-from gainfield.systems.capture import Capture, CaptureTolerance
+from gainfield.vehicle import QuadrotorConfig, make_quadrotor_plant
+from gainfield.systems.capture import Capture, CaptureConfig
 from gainfield.systems.depth_noise import DepthNoise
 from gainfield.systems.trace_visualizer import TraceVisualizer
 from gainfield.systems.trajectory_tracker import TrajectoryTracker
@@ -45,9 +45,9 @@ from gainfield.systems.vehicle_geometry import VehicleGeometry
 
 class FlightStation(Diagram):
     def __init__(self, scene: Scene, camera: CameraModel | None = None, noise: str | None = None,
-                 seed: int = 0, limits: TrackerLimits = TrackerLimits(),
-                 tolerance: CaptureTolerance = CaptureTolerance(),
-                 params: QuadrotorParams = QuadrotorParams(), meshcat=None,
+                 seed: int = 0, limits: TrackerConfig = TrackerConfig(),
+                 tolerance: CaptureConfig = CaptureConfig(),
+                 params: QuadrotorConfig = QuadrotorConfig(), meshcat=None,
                  recording: bool = False, publish_period: float = 0.05,
                  view_timeout: float = 6.0):
         super().__init__()
@@ -139,9 +139,9 @@ def MakeFlightStation(s, scene: Scene, meshcat=None) -> FlightStation:
     camera = scene.camera_model()
     if s.image_scale != 1.0:
         camera = camera.scaled(s.image_scale)
-    limits = TrackerLimits(max_speed=s.tracker.max_speed, max_acceleration=s.tracker.max_acceleration,
+    limits = TrackerConfig(max_speed=s.tracker.max_speed, max_acceleration=s.tracker.max_acceleration,
                            max_yaw_rate=s.tracker.max_yaw_rate, hold_time=s.tracker.hold_time)
-    tol = CaptureTolerance(position=s.capture.position, yaw_deg=s.capture.yaw_deg, speed=s.capture.speed)
+    tol = CaptureConfig(position=s.capture.position, yaw_deg=s.capture.yaw_deg, speed=s.capture.speed)
     return FlightStation(scene, camera=camera, noise=s.depth_noise, seed=s.seed, limits=limits,
                          tolerance=tol, meshcat=meshcat, recording=meshcat is not None,
                          view_timeout=s.tracker.view_timeout)

@@ -35,7 +35,7 @@ from gainfield import __version__
 from gainfield.nerf import Nerf, config_for_scene, field_box
 from gainfield.planner import GainFieldPlanner, PlannerConfig
 from gainfield.scene import Scene, check_map_memory, load_scene
-from gainfield.tsdf import TsdfVolume
+from gainfield.tsdf import make_volume_factory
 from gainfield.diagrams.flight import MakeFlightStation
 from gainfield.diagrams.meshcat_tools import frame_scene, make_meshcat, write_replay
 from gainfield.diagrams.scenario import Scenario, resolve_scenario, scene_scale, validate
@@ -62,17 +62,6 @@ class Mission:
     view_budget: int
     per_step: list = dataclasses.field(default_factory=list)
     evaluations: dict = dataclasses.field(default_factory=dict)
-
-
-def make_volume_factory(scene: Scene):
-    p = scene.config.planning
-    lo, hi = scene.flight_bounds()
-    elo, ehi = scene.evaluation_bounds()
-    lo = np.minimum(lo, elo) - p.l_res
-    hi = np.maximum(hi, ehi) + p.l_res
-    free_radius = p.inflation + 2.0 * p.l_step
-    return lambda: TsdfVolume(lo, hi, p.l_res, p.truncation, p.d_n, p.d_f,
-                              camera_free_radius=free_radius)
 
 
 def build_mission(s: Scenario, meshcat=None) -> Mission:
@@ -264,8 +253,10 @@ def _run_mission(s: Scenario, out: Path, live: bool, progress: bool, overwrite: 
     sim_time = context.get_time()
     flight_wall = time.perf_counter() - wall0
     m.stack.trace.finish(sim_time)
-    results = _write_results(out, m, status, error, sim_time, flight_wall, meshcat,
-                             m.recorder.saved, m.stack.trajectory(context))
+    traj = m.stack.trajectory(context)
+    record = _flight_record(out, m, status, error, sim_time, m.recorder.saved, traj)
+    final_wall = _train_and_evaluate(out, m, record)
+    results = _write_results(out, m, record, flight_wall, final_wall, meshcat, traj)
     if progress:
         print(f"\nmission {m.scene.name} {s.variant}: {status}; results in {out}")
     return results
@@ -335,8 +326,10 @@ def _evaluate(m: Mission, out: Path) -> dict:
                                    subset_ids=subset, fine_tsdf=s.evaluation.fine_tsdf)
 
 
-def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, flight_wall: float,
-                   meshcat, saved_keyframes: int, traj: np.ndarray) -> dict:
+def _flight_record(out: Path, m: Mission, status: str, error, sim_time: float,
+                   saved_keyframes: int, traj: np.ndarray) -> dict:
+    """Stage 1 after the flight: the keyframes not saved yet, the trajectory, and the flight's
+    record in metrics.json (status "running" while the final stage runs)."""
     s = m.scenario
     for kf in m.stack.log.keyframes[saved_keyframes:]:
         kf.save(out / "keyframes")
@@ -362,18 +355,24 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
     (out / "metrics.json").write_text(json.dumps({**result, "status": "running",
                                                   "stage": "final training and evaluation",
                                                   "flight_status": status}, indent=2, default=float))
+    result["interrupted"] = status == "interrupted"
     # The flight loop's wall time includes the NeRF training and the per-step evaluation
     # done during it (listed apart, not added again to the total).
-    in_flight = {"nerf_training_in_flight_s": m.trainer.train_seconds,
-                 "per_step_evaluation_in_flight_s": float(sum(p.get("wall_s", 0.0) for p in m.per_step)),
-                 "planning_in_flight_s": float(sum(r.timing["T_s"] + r.timing["T_SP"]
-                                                   for r in m.planner.results))}
-    wall = {"flight_loop_s": flight_wall}
-    # An interrupted mission (Ctrl-C) stops here: what it captured is written, and the
-    # stored run can be trained on and scored later (``gainfield evaluate``).  A second
-    # Ctrl-C during the final training or evaluation keeps everything written so far.
-    result["interrupted"] = status == "interrupted"
-    if m.stack.log.keyframes and status not in ("error", "interrupted"):
+    result["in_flight_s"] = {
+        "nerf_training_in_flight_s": m.trainer.train_seconds,
+        "per_step_evaluation_in_flight_s": float(sum(p.get("wall_s", 0.0) for p in m.per_step)),
+        "planning_in_flight_s": float(sum(r.timing["T_s"] + r.timing["T_SP"] for r in m.planner.results))}
+    return result
+
+
+def _train_and_evaluate(out: Path, m: Mission, result: dict) -> dict:
+    """Stage 2: the final training (``_final_training``) and evaluation; wall times by part.
+    An interrupted or failed flight skips it (what it captured is written, and the stored
+    run can be trained on and scored later: ``gainfield evaluate``); a second Ctrl-C here
+    keeps everything written so far."""
+    s = m.scenario
+    wall = {}
+    if m.stack.log.keyframes and result["status"] not in ("error", "interrupted"):
         try:
             wall["final_training_s"] = _final_training(m)
             t = time.perf_counter()
@@ -388,8 +387,15 @@ def _write_results(out: Path, m: Mission, status: str, error, sim_time: float, f
         except KeyboardInterrupt:
             result["interrupted"] = True
             result["evaluation_error"] = "interrupted (Ctrl-C) during the final training or evaluation"
+    return wall
+
+
+def _write_results(out: Path, m: Mission, result: dict, flight_wall: float, final_wall: dict,
+                   meshcat, traj: np.ndarray) -> dict:
+    """Stage 3: wall times, the NeRF, the plots, the replay and the final metrics.json."""
+    wall = {"flight_loop_s": flight_wall, **final_wall}
     result["wall_time_total_s"] = float(sum(wall.values()))
-    result["wall_time_s"] = {**wall, **in_flight}
+    result["wall_time_s"] = {**wall, **result.pop("in_flight_s")}
     if m.trainer.nerf.keyframes:
         m.trainer.nerf.save(out / "nerf")
         import shutil

@@ -10,7 +10,7 @@ import typing
 
 
 @dataclasses.dataclass
-class TrackerParams:
+class ScenarioTrackerConfig:
     max_speed: float = 0.0            # m/s; 0: the scene's (1 m/s x scene scale, at most 8)
     max_acceleration: float = 0.0     # m/s^2; 0: the scene's (1 m/s^2 x scene scale, at most 4)
     max_yaw_rate: float = 1.0         # rad/s
@@ -19,14 +19,14 @@ class TrackerParams:
 
 
 @dataclasses.dataclass
-class CaptureParams:
+class ScenarioCaptureConfig:
     position: float = 0.0             # m; 0: the scene's (0.1 m x scene scale)
     yaw_deg: float = 3.0
     speed: float = 0.0                # m/s; 0: the scene's (0.1 m/s x scene scale)
 
 
 @dataclasses.dataclass
-class NerfParams:
+class ScenarioNerfConfig:
     """Training schedule, deterministic in simulated time: ``iterations`` steps every
     ``period`` simulated seconds while flying, plus ``final_iterations`` before the
     evaluation."""
@@ -44,7 +44,7 @@ class NerfParams:
 
 
 @dataclasses.dataclass
-class PlannerParams:
+class ScenarioPlannerConfig:
     n_loc: int = 100
     top_k: int = 3
     filter_rays: int = 200
@@ -59,7 +59,7 @@ class PlannerParams:
 
 
 @dataclasses.dataclass
-class EvaluationParams:
+class EvaluationConfig:
     """The final evaluation and the per-step curve (``gainfield.evaluation``).  The views
     are the scene's fixed test split, whatever the seed."""
 
@@ -88,11 +88,11 @@ class Scenario:
     depth_noise: str = ""             # "" : the scene's preset
     torch_threads: int = 0            # 0: all cores
     device: str = "auto"              # "auto", "cpu" or "cuda"
-    tracker: TrackerParams = dataclasses.field(default_factory=TrackerParams)
-    capture: CaptureParams = dataclasses.field(default_factory=CaptureParams)
-    nerf: NerfParams = dataclasses.field(default_factory=NerfParams)
-    planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
-    evaluation: EvaluationParams = dataclasses.field(default_factory=EvaluationParams)
+    tracker: ScenarioTrackerConfig = dataclasses.field(default_factory=ScenarioTrackerConfig)
+    capture: ScenarioCaptureConfig = dataclasses.field(default_factory=ScenarioCaptureConfig)
+    nerf: ScenarioNerfConfig = dataclasses.field(default_factory=ScenarioNerfConfig)
+    planner: ScenarioPlannerConfig = dataclasses.field(default_factory=ScenarioPlannerConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
 
 
 def scene_scale(scene) -> float:

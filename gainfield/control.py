@@ -19,12 +19,12 @@ import math
 
 import numpy as np
 
-from gainfield.vehicle import (GRAVITY, QuadrotorParams, angular_velocity_body,
+from gainfield.vehicle import (GRAVITY, QuadrotorConfig, angular_velocity_body,
                                rpy_to_rotation)
 
 
 @dataclasses.dataclass
-class TrackerLimits:
+class TrackerConfig:
     max_speed: float = 1.0        # m/s
     max_acceleration: float = 1.0  # m/s^2
     max_yaw_rate: float = 1.0     # rad/s
@@ -94,7 +94,7 @@ class ReferenceTrajectory:
         return self
 
     def __init__(self, t0: float, p0, v0, a0, yaw0: float, pitch0: float,
-                 waypoints: list[Waypoint], limits: TrackerLimits):
+                 waypoints: list[Waypoint], limits: TrackerConfig):
         self.t0 = t0
         self.waypoints = list(waypoints)
         self.limits = limits
@@ -149,7 +149,7 @@ class ReferenceTrajectory:
 
 def hold_trajectory(t0: float, p, yaw: float, pitch: float = 0.0) -> ReferenceTrajectory:
     """A reference that stays at p (hover)."""
-    return ReferenceTrajectory(t0, p, np.zeros(3), np.zeros(3), yaw, pitch, [], TrackerLimits())
+    return ReferenceTrajectory(t0, p, np.zeros(3), np.zeros(3), yaw, pitch, [], TrackerConfig())
 
 
 @dataclasses.dataclass
@@ -165,7 +165,7 @@ class ControllerGains:
 class GeometricController:
     """Rotor thrusts (4,) from a plant state (12,) and a reference sample."""
 
-    def __init__(self, params: QuadrotorParams = QuadrotorParams(),
+    def __init__(self, params: QuadrotorConfig = QuadrotorConfig(),
                  gains: ControllerGains = ControllerGains()):
         self.params = params
         self.gains = gains

@@ -45,7 +45,7 @@ import torch
 import torch.nn as nn
 
 from gainfield.camera import CameraModel, look_at, view_pose
-from gainfield.tsdf import EMPTY, OCCUPIED, TsdfVolume, ViewCostParams
+from gainfield.tsdf import EMPTY, OCCUPIED, TsdfVolume, ViewCostConfig
 
 # Table I: the four switches.  ``filter`` is the paper's TSDF-based view sampling and
 # filtering as a whole: on, candidates are sampled uniformly in empty space and their
@@ -78,7 +78,7 @@ class PlannerConfig:
     full_yaw_circle: bool = False
     top_k: int = 3
     filter_rays: int = 200
-    view_cost: ViewCostParams = dataclasses.field(default_factory=ViewCostParams)
+    view_cost: ViewCostConfig = dataclasses.field(default_factory=ViewCostConfig)
     # The paper's R is 1000 rays a view; 400 here keeps T_SP near 0.4 s on 2 cores.  The
     # scenario's planner.uncertainty_rays (same default) is what a mission runs and records.
     uncertainty_rays: int = 400
@@ -674,3 +674,62 @@ def informative_rrt(vol: TsdfVolume, p_s, p_g, gain, cfg: PlannerConfig, lo, hi,
     if reached >= 0:
         path = np.vstack([path, p_g[None]])
     return path, reached >= 0, it
+
+
+def seed_views(p0: np.ndarray, center: np.ndarray, count: int, spread: float,
+               lo: np.ndarray, hi: np.ndarray, free) -> list[tuple]:
+    """``count`` views near p0 on an arc around the centre, looking at it; each kept only
+    where ``free(points)`` says the vehicle may go."""
+    r = float(np.linalg.norm(p0[:2] - center[:2]))
+    a0 = math.atan2(p0[1] - center[1], p0[0] - center[0])
+    out = []
+    for k in range(count):
+        da = (k - (count - 1) / 2.0) * spread / max(r, 1e-6)
+        dz = (0.15 * spread) * ((k % 3) - 1)
+        p = np.array([center[0] + r * math.cos(a0 + da), center[1] + r * math.sin(a0 + da),
+                      p0[2] + dz])
+        p = np.clip(p, lo, hi)
+        if k == 0 or free(p[None])[0]:
+            out.append((p, *look_at(p, center)))
+    return out
+
+
+def shortcut(vol, path: np.ndarray, inflation: float) -> np.ndarray:
+    """Greedy line-of-sight shortening: from each kept point, jump to the farthest
+    later point reachable by one free segment."""
+    if len(path) <= 2:
+        return path
+    out = [path[0]]
+    i = 0
+    while i < len(path) - 1:
+        j = len(path) - 1
+        while j > i + 1 and not vol.segments_free(path[i][None], path[j][None],
+                                                  inflation)[0]:
+            j -= 1
+        out.append(path[j])
+        i = j
+    return np.array(out)
+
+def plan_from(vol, result: StepResult, plan_id: int, budget_left: int, inflation: float,
+              info: dict | None = None):
+    """The Plan the tracker flies for a step's result: its views (at most
+    ``budget_left``) as capture waypoints, the path between them cut at each view and
+    shortened where a straight segment at ``inflation`` from obstacles is free (``shortcut``)."""
+    from gainfield.control import Waypoint
+    from gainfield.plan import Plan
+
+    views = result.views[:budget_left]
+    waypoints: list[Waypoint] = []
+    path = result.path
+    # Cut the path at each view (nearest path point), shortcut each piece.
+    cursor = 0
+    for v in views:
+        d = np.linalg.norm(path[cursor:] - v.position, axis=1)
+        k = cursor + int(np.argmin(d))
+        piece = np.vstack([path[cursor:k + 1], v.position[None]])
+        piece = shortcut(vol, piece, inflation)
+        for p in piece[1:-1]:
+            waypoints.append(Waypoint(p, v.yaw, v.pitch, view=False))
+        waypoints.append(Waypoint(np.asarray(v.position, float), v.yaw, v.pitch, view=True))
+        cursor = k
+    return Plan(plan_id, waypoints, result.status, dict(info or {}))

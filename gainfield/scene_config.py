@@ -26,7 +26,7 @@ class StartConfig:
 
 
 @dataclasses.dataclass
-class PlanningParams:
+class PlanningConfig:
     """Per-scene planning parameters (the paper's Table III, plus the reference code's)."""
 
     l_s: float = 3.0        # sampling radius around the current position (m)
@@ -48,7 +48,7 @@ class PlanningParams:
 
 
 @dataclasses.dataclass
-class CameraConfig:
+class SceneCameraConfig:
     width: int = 400
     height: int = 400
     fov_y_deg: float = 67.38
@@ -103,9 +103,9 @@ class SceneConfig:
     evaluation_box: BoxConfig = dataclasses.field(default_factory=BoxConfig)
     scene_center: typing.List[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     start: StartConfig = dataclasses.field(default_factory=StartConfig)
-    planning: PlanningParams = dataclasses.field(default_factory=PlanningParams)
+    planning: PlanningConfig = dataclasses.field(default_factory=PlanningConfig)
     view_budget: int = 28
-    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+    camera: SceneCameraConfig = dataclasses.field(default_factory=SceneCameraConfig)
     depth_noise: str = "realsense_l515"
     heldout: HeldOutConfig = dataclasses.field(default_factory=HeldOutConfig)
     lights: typing.List[LightConfig] = dataclasses.field(default_factory=list)

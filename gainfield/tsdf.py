@@ -45,7 +45,7 @@ UNOBSERVED, EMPTY, OCCUPIED = 0, 1, 2
 
 
 @dataclasses.dataclass
-class ViewCostParams:
+class ViewCostConfig:
     """Coefficients of the TSDF view cost (higher = the view has more left to see).
 
     ``kind="reference"`` (the EVPP code): a ray that hits nothing scores
@@ -62,7 +62,7 @@ class ViewCostParams:
 
     def __post_init__(self):
         if self.kind not in ("reference", "paper"):
-            raise ValueError(f"ViewCostParams.kind must be 'reference' or 'paper', got '{self.kind}'")
+            raise ValueError(f"ViewCostConfig.kind must be 'reference' or 'paper', got '{self.kind}'")
 
 
 @dataclasses.dataclass
@@ -354,8 +354,8 @@ class TsdfVolume:
         return float(rc.depth[ok].mean()) if ok.any() else float("nan")
 
     def view_cost(self, X_WC: np.ndarray, rays_C: np.ndarray,
-                  params: ViewCostParams = ViewCostParams()) -> tuple[float, float]:
-        """(TSDF view cost, mean view depth d_v) of one view; see :class:`ViewCostParams`."""
+                  params: ViewCostConfig = ViewCostConfig()) -> tuple[float, float]:
+        """(TSDF view cost, mean view depth d_v) of one view; see :class:`ViewCostConfig`."""
         rc = self.cast_rays(X_WC, rays_C)
         frac = np.where(rc.passed > 0, rc.unobserved / np.maximum(rc.passed, 1), 0.0)
         d = np.where(rc.hit, rc.depth, 0.0)
@@ -416,3 +416,18 @@ def depth_image(volume: TsdfVolume, camera: CameraModel, X_WC: np.ndarray,
     for a in range(0, len(rays), chunk):
         out[a:a + chunk] = volume.cast_rays(X_WC, rays[a:a + chunk]).depth
     return out.reshape(camera.height, camera.width)
+
+
+def make_volume_factory(scene):
+    """A function that returns a fresh, empty coarse TSDF for ``scene`` (a
+    gainfield.scene.Scene): the flight volume and evaluation box, padded by a voxel, at
+    ``planning.l_res``, with the scene's truncation, depth range and the camera's free
+    radius (inflation + 2 lattice steps)."""
+    p = scene.config.planning
+    lo, hi = scene.flight_bounds()
+    elo, ehi = scene.evaluation_bounds()
+    lo = np.minimum(lo, elo) - p.l_res
+    hi = np.maximum(hi, ehi) + p.l_res
+    free_radius = p.inflation + 2.0 * p.l_step
+    return lambda: TsdfVolume(lo, hi, p.l_res, p.truncation, p.d_n, p.d_f,
+                              camera_free_radius=free_radius)

@@ -22,7 +22,7 @@ GRAVITY = 9.81
 
 
 @dataclasses.dataclass(frozen=True)
-class QuadrotorParams:
+class QuadrotorConfig:
     mass: float = 0.5                 # kg
     arm_length: float = 0.175         # m, rotor centre to body origin
     inertia: tuple = (0.0023, 0.0023, 0.0040)  # kg m^2, principal moments
@@ -45,7 +45,7 @@ class QuadrotorParams:
                          [kM, -kM, kM, -kM]])
 
 
-def make_quadrotor_plant(params: QuadrotorParams = QuadrotorParams()):
+def make_quadrotor_plant(params: QuadrotorConfig = QuadrotorConfig()):
     from pydrake.examples import QuadrotorPlant
 
     return QuadrotorPlant(params.mass, params.arm_length, np.diag(params.inertia), params.kF,
@@ -70,7 +70,7 @@ def angular_velocity_body(rpy, rpy_dot) -> np.ndarray:
 
 
 def camera_pose(state: np.ndarray, gimbal_pitch: float,
-                params: QuadrotorParams = QuadrotorParams()) -> np.ndarray:
+                params: QuadrotorConfig = QuadrotorConfig()) -> np.ndarray:
     """X_WC (4 x 4) of the gimbal camera for a plant state and a pitch command."""
     state = np.asarray(state, float)
     R_WB = rpy_to_rotation(state[3:6])

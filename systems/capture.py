@@ -29,14 +29,14 @@ from gainfield.systems.trajectory_tracker import ActiveView
 
 
 @dataclasses.dataclass
-class CaptureTolerance:
+class CaptureConfig:
     position: float = 0.1     # m, body position to the view's waypoint
     yaw_deg: float = 3.0      # heading error
     speed: float = 0.1        # m/s
 
 
 class Capture(LeafSystem):
-    def __init__(self, camera: CameraModel, tolerance: CaptureTolerance = CaptureTolerance(),
+    def __init__(self, camera: CameraModel, tolerance: CaptureConfig = CaptureConfig(),
                  period: float = 0.05, log: KeyframeLog | None = None,
                  on_capture=None):
         super().__init__()

@@ -7,9 +7,10 @@ to the list of :class:`~gainfield.planner.StepResult`, one per planning step).
 
 At mission start it plans ``seed_views`` seed views near the start looking at the scene
 centre (the reference code uses 5); then, each time the tracker reports the previous plan
-done, one planning step from the vehicle's position: the path is shortened where a
-straight segment is free, its views become capture waypoints, and the plan is cut to the
-view budget left.  With the budget spent the plan is empty with status "done"; after 3
+done, one planning step from the vehicle's position.  The planning itself is the core's
+(gainfield.planner: ``seed_views``, ``plan_step``, and ``plan_from``, which shortens the
+path where a straight segment is free, makes its views capture waypoints and cuts the
+plan to the view budget left); this system decides when to plan and keeps the record.  With the budget spent the plan is empty with status "done"; after 3
 steps in a row that reached no goal and did not move, it is "done: stuck: ..." (the mission
 ends with that status rather than spend its budget in place).  All
 randomness comes from the planner's seeded generator.
@@ -19,17 +20,15 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from gainfield.camera import look_at
 from gainfield.control import Waypoint
 from gainfield.plan import Handle, Plan
 from gainfield.planner import GainFieldPlanner as PlannerCore
-from gainfield.planner import StepResult
+from gainfield.planner import StepResult, plan_from, seed_views
 from gainfield.systems.trajectory_tracker import PlanProgress
 
 
@@ -39,24 +38,6 @@ class _PlannerState:
     views_planned: int = 0
     steps: int = 0
     stuck_steps: int = 0   # consecutive steps that reached no goal and moved < one lattice step
-
-
-def seed_views(p0: np.ndarray, center: np.ndarray, count: int, spread: float,
-               lo: np.ndarray, hi: np.ndarray, free) -> list[tuple]:
-    """``count`` views near p0 on an arc around the centre, looking at it; each kept only
-    where ``free(points)`` says the vehicle may go."""
-    r = float(np.linalg.norm(p0[:2] - center[:2]))
-    a0 = math.atan2(p0[1] - center[1], p0[0] - center[0])
-    out = []
-    for k in range(count):
-        da = (k - (count - 1) / 2.0) * spread / max(r, 1e-6)
-        dz = (0.15 * spread) * ((k % 3) - 1)
-        p = np.array([center[0] + r * math.cos(a0 + da), center[1] + r * math.sin(a0 + da),
-                      p0[2] + dz])
-        p = np.clip(p, lo, hi)
-        if k == 0 or free(p[None])[0]:
-            out.append((p, *look_at(p, center)))
-    return out
 
 
 class GainFieldPlannerSystem(LeafSystem):
@@ -90,40 +71,6 @@ class GainFieldPlannerSystem(LeafSystem):
     def reset(self) -> None:
         self.results.clear()
 
-    # -- helpers -------------------------------------------------------------------------------
-    def _shortcut(self, vol, path: np.ndarray) -> np.ndarray:
-        """Greedy line-of-sight shortening: from each kept point, jump to the farthest
-        later point reachable by one free segment."""
-        if len(path) <= 2:
-            return path
-        out = [path[0]]
-        i = 0
-        while i < len(path) - 1:
-            j = len(path) - 1
-            while j > i + 1 and not vol.segments_free(path[i][None], path[j][None],
-                                                      self.core.cfg.inflation)[0]:
-                j -= 1
-            out.append(path[j])
-            i = j
-        return np.array(out)
-
-    def _plan_from(self, vol, result: StepResult, plan_id: int, budget_left: int) -> Plan:
-        views = result.views[:budget_left]
-        waypoints: list[Waypoint] = []
-        path = result.path
-        # Cut the path at each view (nearest path point), shortcut each piece.
-        cursor = 0
-        for v in views:
-            d = np.linalg.norm(path[cursor:] - v.position, axis=1)
-            k = cursor + int(np.argmin(d))
-            piece = np.vstack([path[cursor:k + 1], v.position[None]])
-            piece = self._shortcut(vol, piece)
-            for p in piece[1:-1]:
-                waypoints.append(Waypoint(p, v.yaw, v.pitch, view=False))
-            waypoints.append(Waypoint(np.asarray(v.position, float), v.yaw, v.pitch, view=True))
-            cursor = k
-        return Plan(plan_id, waypoints, result.status, {"step": len(self.results)})
-
     # -- events --------------------------------------------------------------------------------
     def Replan(self, context, state):
         ps = copy.copy(context.get_abstract_state(self._state_index).get_value())
@@ -144,7 +91,7 @@ class GainFieldPlannerSystem(LeafSystem):
             free = (lambda pts: vol.free_at(pts, self.core.cfg.inflation, unobserved_blocked=False)) \
                 if vol is not None else (lambda pts: np.ones(len(pts), bool))
             seeds = seed_views(x[:3], self.core.center, min(self.seed_count, budget_left),
-                               self.seed_spread, lo, hi, free)
+                               self.seed_spread, lo, hi, free)  # gainfield.planner
             ps.plan = Plan(new_id, [Waypoint(p, y, pt, view=True) for p, y, pt in seeds], "seed views")
         elif vol is None or nerf is None or not getattr(nerf, "keyframes", None):
             return  # nothing to plan with yet
@@ -161,7 +108,8 @@ class GainFieldPlannerSystem(LeafSystem):
                 ps.plan = Plan(new_id, [], f"done: stuck: no reachable informative goal in "
                                           f"{ps.stuck_steps} steps ({result.status})")
             else:
-                ps.plan = self._plan_from(vol, result, new_id, budget_left)
+                ps.plan = plan_from(vol, result, new_id, budget_left, self.core.cfg.inflation,
+                                    {"step": len(self.results)})
             ps.steps += 1
         ps.views_planned += ps.plan.num_views
         state.get_mutable_abstract_state(self._state_index).set_value(ps)

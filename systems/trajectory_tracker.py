@@ -26,10 +26,10 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from gainfield.control import (GeometricController, ReferenceTrajectory, TrackerLimits,
+from gainfield.control import (GeometricController, ReferenceTrajectory, TrackerConfig,
                                hold_trajectory)
 from gainfield.plan import KeyframeLog, Plan
-from gainfield.vehicle import QuadrotorParams
+from gainfield.vehicle import QuadrotorConfig
 
 
 ActiveView = namedview("ActiveView", ["number", "x", "y", "z", "yaw", "pitch"])
@@ -68,8 +68,8 @@ class _TrackerState:
 
 
 class TrajectoryTracker(LeafSystem):
-    def __init__(self, start_position, start_yaw: float, limits: TrackerLimits = TrackerLimits(),
-                 params: QuadrotorParams = QuadrotorParams(), view_timeout: float = 6.0,
+    def __init__(self, start_position, start_yaw: float, limits: TrackerConfig = TrackerConfig(),
+                 params: QuadrotorConfig = QuadrotorConfig(), view_timeout: float = 6.0,
                  update_period: float = 0.02, log: KeyframeLog | None = None):
         super().__init__()
         self._limits = limits

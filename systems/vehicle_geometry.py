@@ -22,7 +22,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from gainfield.camera import CameraModel
-from gainfield.vehicle import QuadrotorParams, camera_pose, rpy_to_rotation
+from gainfield.vehicle import QuadrotorConfig, camera_pose, rpy_to_rotation
 
 AIRFRAME_OBJ = Path(__file__).resolve().parent.parent / "models" / "vehicle" / "quadrotor.obj"
 
@@ -50,7 +50,7 @@ def _frustum_edges(camera: CameraModel, depth: float):
 class VehicleGeometry(LeafSystem):
     @staticmethod
     def AddToBuilder(builder, state_port, scene_graph, camera: CameraModel,
-                     params: QuadrotorParams = QuadrotorParams(), **kwargs) -> "VehicleGeometry":
+                     params: QuadrotorConfig = QuadrotorConfig(), **kwargs) -> "VehicleGeometry":
         """Adds the vehicle's geometry to ``builder`` (as Drake's QuadrotorGeometry does):
         registers it with ``scene_graph``, reads the plant's state from ``state_port``
         and drives the frames' poses; the ``gimbal_pitch`` input is the caller's."""
@@ -61,7 +61,7 @@ class VehicleGeometry(LeafSystem):
         return geometry
 
     def __init__(self, scene_graph, camera: CameraModel,
-                 params: QuadrotorParams = QuadrotorParams(), frustum_depth: float = 0.4,
+                 params: QuadrotorConfig = QuadrotorConfig(), frustum_depth: float = 0.4,
                  airframe_scale: float = 1.0, pitch_limits=(-80.0, 60.0)):
         super().__init__()
         self._params = params

@@ -12,7 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
 from gainfield.config_io import ConfigError
-from gainfield.control import TrackerLimits, Waypoint
+from gainfield.control import TrackerConfig, Waypoint
 from gainfield.plan import Plan
 from gainfield.diagrams.flight import FlightStation
 from gainfield.diagrams.mission import run_mission
@@ -140,7 +140,7 @@ def m_planner_rays(out) -> int:
     return build_mission(s).planner.core.cfg.uncertainty_rays
 
 
-def _track(plan: Plan, t_end: float, limits=TrackerLimits()):
+def _track(plan: Plan, t_end: float, limits=TrackerConfig()):
     from gainfield.scene import load_scene
 
     scene = load_scene("cabin")
@@ -170,7 +170,7 @@ def test_tracker_follows_a_1m_step_with_bounded_overshoot():
     p0, yaw0 = load_scene("cabin").start_pose()
     goal = p0 + np.array([0.0, 1.0, 0.0])
     plan = Plan(1, [Waypoint(goal, yaw0, 0.0, view=False)])
-    _, samples = _track(plan, 8.0, TrackerLimits(max_speed=2.0, max_acceleration=2.0))
+    _, samples = _track(plan, 8.0, TrackerConfig(max_speed=2.0, max_acceleration=2.0))
     y = np.array([s[1][1] for s in samples]) - p0[1]
     assert y.max() < 1.05, "overshoot under 5 cm"
     assert abs(y[-1] - 1.0) < 0.01, "settles on the step"
@@ -184,7 +184,7 @@ def test_tracker_follows_a_1mps_line_within_5cm_rms():
     p0, yaw0 = load_scene("cabin").start_pose()
     goal = p0 + np.array([0.0, 4.0, 0.0])
     plan = Plan(1, [Waypoint(goal, yaw0, 0.0, view=False)])
-    _, samples = _track(plan, 9.0, TrackerLimits(max_speed=1.0, max_acceleration=1.0))
+    _, samples = _track(plan, 9.0, TrackerConfig(max_speed=1.0, max_acceleration=1.0))
     err = np.array([np.linalg.norm(s[1][:3] - s[2]) for s in samples])
     speeds = np.array([np.linalg.norm(s[1][6:9]) for s in samples])
     assert speeds.max() == pytest.approx(1.0, abs=0.1), "the leg reaches 1 m/s"

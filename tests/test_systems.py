@@ -110,9 +110,9 @@ CAM = CameraModel(8, 6, math.radians(60))
 
 
 def _capture(tol=None):
-    from gainfield.systems.capture import Capture, CaptureTolerance
+    from gainfield.systems.capture import Capture, CaptureConfig
 
-    cap = Capture(CAM, tol or CaptureTolerance(position=0.1, yaw_deg=3.0, speed=0.1))
+    cap = Capture(CAM, tol or CaptureConfig(position=0.1, yaw_deg=3.0, speed=0.1))
     sim = Simulator(cap)
     ctx = sim.get_mutable_context()
     color = ImageRgba8U(CAM.width, CAM.height)

@@ -9,7 +9,7 @@ import trimesh
 from gainfield.camera import CameraModel, look_at, view_pose
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
-from gainfield.tsdf import EMPTY, OCCUPIED, UNOBSERVED, TsdfVolume, ViewCostParams
+from gainfield.tsdf import EMPTY, OCCUPIED, UNOBSERVED, TsdfVolume, ViewCostConfig
 
 CAMERA = CameraModel(120, 90, math.radians(67.38))
 
@@ -160,7 +160,7 @@ def test_segment_through_wall_is_blocked_and_through_doorway_is_not(tmp_path):
 def test_ray_cast_depth_view_depth_and_view_cost(tmp_path):
     """Ray casts refine hits to the TSDF's zero crossing: a wall 3 m away reads 3.000 m
     (median; 2.947 with the refinement off, the first occupied voxel's centre), within 1 cm.
-    The view cost is the reference code's (ViewCostParams "reference"): a ray hitting a
+    The view cost is the reference code's (ViewCostConfig "reference"): a ray hitting a
     surface observed N times at depth d scores 1 / (1 + 0.1 d N), a ray into unobserved
     space with no surface 0.2 x its unobserved fraction.  So the filter prefers a view of a
     surface seen once (here 0.59) to a view into unknown emptiness (0.2 exactly), and a
@@ -183,7 +183,7 @@ def test_ray_cast_depth_view_depth_and_view_cost(tmp_path):
     unseen, d_back = vol.view_cost(X_back, rays)
     assert unseen == pytest.approx(0.2) and math.isnan(d_back)
     assert seen > unseen
-    paper = ViewCostParams(kind="paper", lambda_u=2.0)
+    paper = ViewCostConfig(kind="paper", lambda_u=2.0)
     assert vol.view_cost(X_back, rays, paper)[0] == pytest.approx(1.0)
     assert vol.view_cost(X_back, rays, paper)[0] > vol.view_cost(X, rays, paper)[0]
     fresh = TsdfVolume([-3, -5, 0], [3, 3, 3], 0.1)

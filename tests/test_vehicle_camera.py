@@ -17,12 +17,12 @@ from gainfield.keyframe import Keyframe, load_keyframes
 from gainfield.noise import frame_rng, noise_preset
 from gainfield.rendering import GroundTruthRenderer, add_renderer, make_render_cameras, register_scene
 from gainfield.scene import load_scene
-from gainfield.vehicle import QuadrotorParams, camera_pose, hover_state, make_quadrotor_plant
+from gainfield.vehicle import QuadrotorConfig, camera_pose, hover_state, make_quadrotor_plant
 from gainfield.systems.vehicle_geometry import VehicleGeometry
 
 
 def test_hover_at_hover_thrust_stays_put():
-    params = QuadrotorParams()
+    params = QuadrotorConfig()
     builder = DiagramBuilder()
     plant = builder.AddSystem(make_quadrotor_plant(params))
     thrust = builder.AddSystem(ConstantVectorSource(np.full(4, params.hover_thrust)))
@@ -39,7 +39,7 @@ def test_hover_at_hover_thrust_stays_put():
 def test_ten_percent_less_thrust_falls_a_tenth_of_free_fall():
     """At 0.9 x the hover thrust the net force is 0.1 m g down: after 1 s the vehicle has
     dropped 0.5 x 0.981 x 1^2 = 0.49 m, level and without drift."""
-    params = QuadrotorParams()
+    params = QuadrotorConfig()
     builder = DiagramBuilder()
     plant = builder.AddSystem(make_quadrotor_plant(params))
     thrust = builder.AddSystem(ConstantVectorSource(np.full(4, 0.9 * params.hover_thrust)))
