@@ -232,3 +232,86 @@ def test_tracker_with_captures_misses_nothing():
     log, trace = _tracker(view_timeout=1.0, captures=True)
     assert log.missed == []
     assert trace[-1][2][2] > 0.5 and trace[-1][2][1] == 2
+
+
+def test_mission_monitor_ends_the_mission_when_the_budget_is_captured_or_the_planner_is_done():
+    """FixValue inputs, a forced publish: no end while the plan is being flown; "view
+    budget captured" once the count reaches the budget and the plan is flown; "planner
+    finished: ..." for a plan whose status says done, once flown."""
+    from pydrake.systems.framework import EventStatus
+
+    from gainfield.systems.mission_monitor import MissionMonitor
+
+    monitor = MissionMonitor(lambda p: np.full(len(p), 5.0), collision_radius=0.3, view_budget=4)
+    ctx = monitor.CreateDefaultContext()
+    monitor.state_input.FixValue(ctx, np.zeros(12))
+
+    def outcome(captured, done, status="ok"):
+        monitor.capture_input.FixValue(ctx, [float(captured)])
+        monitor.progress_input.FixValue(ctx, [3.0, 1.0, 1.0 if done else 0.0])
+        monitor.plan_input.FixValue(ctx, Plan(3, [], status))
+        result = monitor.Check(ctx)
+        ended = result.severity() == EventStatus.Severity.kReachedTermination
+        assert ended == (monitor.outcome is not None)
+        return monitor.outcome
+
+    assert outcome(4, done=False) is None            # last view still being held
+    assert outcome(3, done=True) is None             # one view short, plan flown
+    assert outcome(4, done=True) == "view budget captured"
+    assert outcome(2, done=True, status="done: no candidate views") == \
+        "planner finished: done: no candidate views"
+    assert outcome(2, done=False, status="done: stuck") is None
+
+
+def test_outputs_are_functions_of_the_context_and_a_stale_map_is_refused():
+    """The mapper's Handle carries the frames fused in its Context; after the volume moved
+    on, reading it through an older Context's Handle raises instead of handing out the
+    newer map.  Capture's log Handle counts the keyframes of its Context, and a consumer
+    reads the log up to that count, not the later captures."""
+    from gainfield.camera import view_pose
+    from gainfield.keyframe import Keyframe
+    from gainfield.plan import StaleHandleError
+    from gainfield.systems.tsdf_mapper import TsdfMapper
+
+    mapper = TsdfMapper(lambda: TsdfVolume([-2, -2, 0], [2, 2, 2], 0.1, truncation=0.3))
+    ctx = mapper.CreateDefaultContext()
+    camera = CameraModel(16, 16, math.radians(60))
+    log = KeyframeLog()
+    X = view_pose([0.0, 0.0, 1.0], 0.0, 0.0)
+    for k in range(2):
+        log.append(Keyframe(np.zeros((16, 16, 3), np.uint8), np.full((16, 16), 1.5, np.float32),
+                            X, camera.K, 0.0, k))
+    mapper.keyframes_input.FixValue(ctx, Handle(log, 1))   # the Context saw one keyframe
+    old = ctx.Clone()
+    ctx.SetDiscreteState(mapper.EvalUniquePeriodicDiscreteUpdate(ctx))
+    assert mapper.volume.version == 1, "fused up to the Context's count, not the log's 2"
+    fresh = mapper.GetOutputPort("occupancy_map").Eval(ctx)
+    assert fresh.get() is mapper.volume and fresh.version == 1
+    with pytest.raises(StaleHandleError, match="at version 1, the Context holds 0"):
+        mapper.GetOutputPort("occupancy_map").Eval(old).get()
+
+
+def test_the_planner_never_fires_on_the_map_or_nerf_ticks():
+    """The explicit event order: the planner's periodic update is offset from the
+    mapper's (0.1 s) and the trainer's (1 s) ticks, so it never reads a map or a model
+    being changed on the same tick."""
+    from gainfield.systems.gain_field_planner import GainFieldPlannerSystem
+
+    class Recording(GainFieldPlannerSystem):
+        times: list = []
+
+        def Replan(self, context, state):
+            self.times.append(context.get_time())
+            return super().Replan(context, state)
+
+    system = Recording(_LineCore(1), view_budget=3, start_position=[0.0, 0.0, 1.0])
+    sim = Simulator(system)
+    ctx = sim.get_mutable_context()
+    system.state_input.FixValue(ctx, np.r_[0.0, 0.0, 1.0, np.zeros(9)])
+    system.map_input.FixValue(ctx, AbstractValue.Make(Handle(_free_map(), _free_map().version)))
+    system.nerf_input.FixValue(ctx, AbstractValue.Make(Handle(None, 0)))
+    system.progress_input.FixValue(ctx, [0.0, 0.0, 1.0])
+    sim.AdvanceTo(3.0)
+    times = np.array(Recording.times)
+    assert len(times) >= 11
+    assert np.min(np.abs(times / 0.1 - np.round(times / 0.1))) * 0.1 > 1e-3
