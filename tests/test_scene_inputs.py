@@ -136,3 +136,22 @@ def test_the_y_up_scene_renders_where_its_ground_truth_is(tmp_path):
     _, depth = renderer.render(view_pose(p, *look_at(p, np.array([0.0, 0.0, 1.0]))))
     hit = np.isfinite(depth) & (depth < 30)
     assert hit.mean() > 0.2   # the slab is in view, where the ground truth says it is
+
+
+def test_up_axis_from_the_command_line(tmp_path, capsys):
+    """`gainfield scene-info MESH --up-axis y` loads the y-up mesh upright (and a bad
+    axis is an argument error, rc 2); `mission --up-axis` reaches the scenario."""
+    import json
+
+    from gainfield.diagrams.cli import main
+
+    obj = _y_up_slab(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SceneWarning)
+        assert main(["scene-info", str(obj), "--up-axis", "y"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    lo, hi = np.array(info["bounds"])
+    assert np.allclose(hi - lo, [10, 8, 2]) and info["config"]["up_axis"] == "y"
+    with pytest.raises(SystemExit) as e:
+        main(["mission", "--up-axis", "x"])
+    assert e.value.code == 2
