@@ -130,6 +130,15 @@ class TsdfVolume:
         return self.origin + np.asarray(idx) * self.voxel_size
 
     # -- fusion -----------------------------------------------------------------------------
+    def depth_to_fuse(self, depth: np.ndarray) -> np.ndarray:
+        """A float32 copy of a depth image as fusion reads it: invalid or nearer than
+        ``d_near`` is NaN (skipped); no return or beyond ``d_far`` is +inf (clears space up
+        to d_far, no surface)."""
+        d = np.asarray(depth, np.float32).copy()
+        d[~np.isfinite(d) | (d > self.d_far)] = np.inf
+        d[(d < self.d_near) | np.isnan(depth)] = np.nan
+        return d
+
     def integrate(self, depth: np.ndarray, camera: CameraModel, X_WC: np.ndarray) -> None:
         """Fuses one depth image (H, W) taken by ``camera`` at pose X_WC (4 x 4)."""
         depth = np.asarray(depth, np.float32)
@@ -137,12 +146,7 @@ class TsdfVolume:
             raise ValueError(f"depth image {depth.shape} does not match the camera "
                              f"{camera.height} x {camera.width}")
         R, t = np.asarray(X_WC[:3, :3], float), np.asarray(X_WC[:3, 3], float)
-        # Depth to fuse: invalid near returns are NaN (skipped); no return or beyond the
-        # far range clears space up to d_far and has no surface.
-        d = depth.astype(np.float32, copy=True)
-        no_return = ~np.isfinite(d) | (d > self.d_far)
-        d[no_return] = np.inf
-        d[(d < self.d_near) | np.isnan(depth)] = np.nan
+        d = self.depth_to_fuse(depth)
         if self.camera_free_radius > 0:
             self.mark_free(t, self.camera_free_radius)
         block = self._frustum_block(camera, R, t)

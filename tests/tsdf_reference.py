@@ -6,10 +6,7 @@ import numpy as np
 
 def integrate_reference(vol, depth, camera, X_WC, chunk_voxels=2_000_000):
     R, t = np.asarray(X_WC[:3, :3], float), np.asarray(X_WC[:3, 3], float)
-    d = np.asarray(depth, np.float32).copy()
-    no_return = ~np.isfinite(d) | (d > vol.d_far)
-    d[no_return] = np.inf
-    d[(d < vol.d_near) | np.isnan(depth)] = np.nan
+    d = vol.depth_to_fuse(depth)
     if vol.camera_free_radius > 0:
         vol.mark_free(t, vol.camera_free_radius)
     block = vol._frustum_block(camera, R, t)
