@@ -79,7 +79,7 @@ def _cmd_evaluate(args) -> int:
     from gainfield.diagrams.evaluate import rescore
 
     r = rescore(args.run, out=args.out, test_views=args.test_views, fine_tsdf=not args.no_fine_tsdf,
-                mesh_method=args.mesh_method)
+                mesh_method=args.mesh_method, split=args.split)
     keys = ("psnr", "psnr_std", "views_evaluated", "ssim", "depth_l1_cm", "accuracy_cm",
             "completion_cm", "completion_ratio", "seen_fraction", "uncertainty_error_spearman")
     summary = {k: r.get(k) for k in keys}
@@ -211,7 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("run", help="a mission's results folder")
     evaluate.add_argument("--out", default=None, help="folder for evaluation.json (default: RUN)")
     evaluate.add_argument("--test-views", type=int, default=None,
-                          help="evaluate an evenly spread subset of this many test views (default: all)")
+                          help="evaluate an evenly spread subset of this many of the split's views "
+                               "(default: the run's scenario's)")
+    evaluate.add_argument("--split", default="test", choices=["test", "validation"],
+                          help="the scene's held-out views to score: test (the reported figures, "
+                               "evaluation.json) or validation (for choosing defaults and comparing "
+                               "settings, evaluation_validation.json)")
     evaluate.add_argument("--no-fine-tsdf", action="store_true", help="skip the fine-TSDF reference")
     evaluate.add_argument("--mesh-method", default=None, choices=["fused_depth", "density"],
                           help="how the NeRF's surface is extracted (default: the run's scenario's)")

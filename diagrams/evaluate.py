@@ -91,7 +91,12 @@ def load_run(run: str | Path, test_views: int | None = None, mesh_method: str | 
 
 
 def rescore(run: str | Path, out: str | Path | None = None, test_views: int | None = None,
-            fine_tsdf: bool = True, mesh_method: str | None = None) -> dict:
+            fine_tsdf: bool = True, mesh_method: str | None = None, split: str = "test") -> dict:
+    """Scores a stored mission with the current protocol on the scene's ``split`` (the
+    test views, or the validation views that every comparison made to choose a default
+    must use) and writes ``evaluation.json`` (``evaluation_validation.json`` for the
+    validation split) into ``out`` (default: the run's folder); ``test_views`` is the
+    size of an evenly spread subset of the split's views (default: the scenario's)."""
     from gainfield.evaluation import Evaluation, evaluate_reconstruction, evenly_spaced
 
     run = Path(run)
@@ -99,10 +104,12 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
     dropped = stored.pop("_dropped_fields")
     camera = keyframes[0].camera()
     t = time.perf_counter()
-    ev = Evaluation(scene, camera, points=s.evaluation.points, subset=s.evaluation.test_views)
+    ev = Evaluation(scene, camera, points=s.evaluation.points, subset=s.evaluation.test_views,
+                    split=split)
     ground_truth_s = time.perf_counter() - t
     subset_ids = ([ev.view_ids[k] for k in evenly_spaced(len(ev.view_ids), s.evaluation.per_step_views)]
-                  if s.evaluation.per_step_views and not s.evaluation.test_views else ())
+                  if s.evaluation.per_step_views and not s.evaluation.test_views and split == "test"
+                  else ())
     out_dir = Path(out) if out else run
     record = evaluate_reconstruction(ev, nerf, volume, keyframes, s.evaluation.mesh_method,
                                      s.evaluation.mesh_resolution or scene.config.planning.l_res / 5.0,
@@ -111,8 +118,11 @@ def rescore(run: str | Path, out: str | Path | None = None, test_views: int | No
     record["run"] = str(run)
     record["stored_status"] = stored.get("status")
     record["scenario_fields_ignored"] = dropped
-    record["protocol"] = {"test_views": len(ev.views), "points": s.evaluation.points,
+    record["protocol"] = {"split": split, "views": len(ev.views), "points": s.evaluation.points,
                           "scenario": dataclasses.asdict(s.evaluation)}
+    if split == "test":
+        record["protocol"]["test_views"] = len(ev.views)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "evaluation.json").write_text(json.dumps(record, indent=2, default=float))
+    name = "evaluation.json" if split == "test" else f"evaluation_{split}.json"
+    (out_dir / name).write_text(json.dumps(record, indent=2, default=float))
     return record

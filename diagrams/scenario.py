@@ -57,6 +57,7 @@ class ScenarioPlannerConfig:
     seed_views: int = 5
     max_expansions: int = 20000
     gain_check_samples: int = 20      # held-back locations that measure g_phi's ranking (0: off)
+    gain_fit_fraction: float = 1.0    # share of the samples g_phi is fitted on (1: all, the paper)
 
 
 @dataclasses.dataclass
@@ -227,6 +228,7 @@ RULES = [
     ("planner.seed_views", _non_negative, ">= 0", -1),
     ("planner.max_expansions", _positive, "> 0", 0),
     ("planner.gain_check_samples", _non_negative, ">= 0 (0: off)", -1),
+    ("planner.gain_fit_fraction", lambda x: 0 < x <= 1, "in (0, 1] (1: all samples)", 0),
     ("evaluation.test_views", _non_negative, ">= 0 (0: all)", -1),
     ("evaluation.mesh_method", lambda x: x in ("fused_depth", "density"), "fused_depth or density", "marching"),
     ("evaluation.mesh_resolution", _non_negative, ">= 0 m (0: the scene's l_res / 5)", -0.01),

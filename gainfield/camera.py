@@ -91,6 +91,20 @@ def view_pose(p_WC, yaw: float, pitch: float) -> np.ndarray:
     return X
 
 
+def view_poses(positions, yaws, pitches) -> np.ndarray:
+    """X_WC (N, 4, 4) of N views: ``view_pose`` of each, in one batch."""
+    p = np.asarray(positions, float).reshape(-1, 3)
+    yaw = np.asarray(yaws, float).reshape(-1)
+    pitch = np.asarray(pitches, float).reshape(-1)
+    cp, sp, cy, sy = np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    z = np.stack([cp * cy, cp * sy, sp], axis=1)
+    x = np.stack([sy, -cy, np.zeros_like(sy)], axis=1)
+    X = np.tile(np.eye(4), (len(p), 1, 1))
+    X[:, :3, :3] = np.stack([x, np.cross(z, x), z], axis=2)
+    X[:, :3, 3] = p
+    return X
+
+
 def look_at(p_WC, p_WT) -> tuple[float, float]:
     """(yaw, pitch) of the view at p_WC whose optical axis passes through p_WT."""
     d = np.asarray(p_WT, float) - np.asarray(p_WC, float)

@@ -71,6 +71,9 @@ class NerfConfig:
     recent_keyframes: int = 3    # half of every batch comes from the newest ones
     uncertainty_rays: int = 1000
     weighted_uncertainty: bool = True  # False: the reference code's unweighted sum
+    # Planning's view uncertainty skips the colour branch at samples of smaller weight
+    # (0: every sample inside the box; see render_variance).
+    uncertainty_min_weight: float = 1e-4
     occupancy_voxel: float = 0.0  # >0: render-time depth search on a density grid of this spacing
     occupancy_samples: int = 192  # grid reads a ray in that search
     background: tuple = (0.8, 0.9, 1.0)
@@ -118,6 +121,14 @@ class TriPlaneField(nn.Module):
         return 2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0
 
     def features(self, xn: torch.Tensor) -> torch.Tensor:
+        if not torch.is_grad_enabled() and len(xn) >= 65536:
+            # Queries: one grid_sample per level over its three planes stacked (the same
+            # sums, a third less time; the stacking copy pays off only on big batches).
+            grid = torch.stack([xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]]]).view(3, 1, -1, 2)
+            return torch.cat([F.grid_sample(torch.cat(list(self.planes[3 * level:3 * level + 3])), grid,
+                                            mode="bilinear", padding_mode="border",
+                                            align_corners=False).sum(dim=0)[:, 0]
+                              for level in range(len(self.planes) // 3)]).T
         coords = (xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]])
         out = []
         for level in range(len(self.planes) // 3):
@@ -143,10 +154,23 @@ class TriPlaneField(nn.Module):
         return rgb, var, rho
 
     def density(self, x: torch.Tensor) -> torch.Tensor:
+        return self.density_and_hidden(x)[0]
+
+    def density_and_hidden(self, x: torch.Tensor):
+        """Density (N,) of points and the trunk's hidden features (M, hidden) of the M
+        points inside the box, with their mask (N,): outside it the density is zero and
+        no feature is read."""
         xn = self.normalise(x)
-        h = F.relu(self.trunk(self.features(xn)))
-        rho = F.softplus(self.density_head(h)[:, 0])
-        return torch.where((xn.abs() <= 1.0).all(dim=1), rho, torch.zeros_like(rho))
+        inside = (xn.abs() <= 1.0).all(dim=1)
+        rho = torch.zeros(len(x), dtype=x.dtype, device=x.device)
+        h = F.relu(self.trunk(self.features(xn[inside])))
+        rho[inside] = F.softplus(self.density_head(h)[:, 0])
+        return rho, h, inside
+
+    def variance(self, h: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """The colour variance (N,) of points with trunk features h seen along d."""
+        c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)))
+        return F.softplus(c @ self.color_head.weight[3] + self.color_head.bias[3]) + self.min_variance
 
 
 def sample_depths(z_guess: torch.Tensor, cfg: NerfConfig, generator: torch.Generator | None,
@@ -218,6 +242,31 @@ def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
     else:
         variance = var.sum(dim=1)
     return RenderOut(color, depth, variance, opacity, w, z)
+
+
+def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
+                    z: torch.Tensor, min_weight: float = 1e-4) -> torch.Tensor:
+    """The composited colour variance sum_i W_i sigma_i^2 of rays (R,), as
+    ``render_rays(..., weighted=True).variance`` computes it, at about half its cost: the colour branch
+    runs only where it can matter, at samples of weight above ``min_weight`` (the rest
+    add at most S * min_weight * max sigma^2 to a ray), and no feature is read outside
+    the field's box."""
+    R, S = z.shape
+    norms = dirs.norm(dim=1, keepdim=True)
+    pts = (origins[:, None, :] + z[..., None] * dirs[:, None, :]).reshape(-1, 3)
+    unit = (dirs / norms)[:, None, :].expand(R, S, 3).reshape(-1, 3)
+    rho, h, inside = field.density_and_hidden(pts)
+    rho = rho.view(R, S)
+    deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+    alpha = 1.0 - torch.exp(-rho * deltas)
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
+                          dim=1)[:, :-1]
+    w = (alpha * trans).reshape(-1)
+    keep = w > min_weight                   # implies inside: outside the density is zero
+    rows = torch.cumsum(inside, 0) - 1      # index of each inside point in h
+    contrib = torch.zeros(R * S, dtype=z.dtype, device=z.device)
+    contrib[keep] = w[keep] * field.variance(h[rows[keep]], unit[keep])
+    return contrib.view(R, S).sum(dim=1)
 
 
 def camera_rays(camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray):
@@ -454,23 +503,21 @@ class Nerf:
         R = num_rays or self.cfg.uncertainty_rays
         poses = np.asarray(poses, float).reshape(-1, 4, 4)
         u, v = self.uncertainty_pixels(camera, R)
-        o, d = [], []
-        for X in poses:
-            oo, dd = camera_rays(camera, X, u, v)
-            o.append(oo)
-            d.append(dd)
-        o = np.concatenate(o)
-        d = np.concatenate(d)
+        d_C = camera.pixel_rays(u, v)                     # camera_rays of every view at once
+        d = np.einsum("rj,vij->vri", d_C, poses[:, :3, :3]).reshape(-1, 3).astype(np.float32)
+        o = np.repeat(poses[:, :3, 3], R, axis=0).astype(np.float32)
         g = (np.full(len(o), np.inf, np.float32) if depth_guesses is None
              else np.asarray(depth_guesses, np.float32).reshape(-1))
         out = []
         for a in range(0, len(o), chunk_rays):
-            res = render_rays(self.field, torch.from_numpy(o[a:a + chunk_rays]).to(self.device),
-                              torch.from_numpy(d[a:a + chunk_rays]).to(self.device),
-                              sample_depths(torch.from_numpy(g[a:a + chunk_rays]).to(self.device),
-                                            self.cfg, None),
-                              self.background, self.cfg.weighted_uncertainty)
-            out.append(res.variance.cpu())
+            oo = torch.from_numpy(o[a:a + chunk_rays]).to(self.device)
+            dd = torch.from_numpy(d[a:a + chunk_rays]).to(self.device)
+            z = sample_depths(torch.from_numpy(g[a:a + chunk_rays]).to(self.device), self.cfg, None)
+            if self.cfg.weighted_uncertainty:
+                var = render_variance(self.field, oo, dd, z, self.cfg.uncertainty_min_weight)
+            else:
+                var = render_rays(self.field, oo, dd, z, self.background, False).variance
+            out.append(var.cpu())
         return torch.cat(out).numpy().reshape(len(poses), R).mean(axis=1)
 
     def uncertainty_pixels(self, camera: CameraModel, num_rays: int):

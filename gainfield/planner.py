@@ -44,7 +44,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from gainfield.camera import CameraModel, look_at, view_pose
+from gainfield.camera import CameraModel, look_at, view_poses
 from gainfield.planning import PlannerSetup, PlanRequest, StepResult, View, ViewPathPlanner
 from gainfield.tsdf import EMPTY, OCCUPIED, TsdfVolume, ViewCostConfig
 
@@ -108,6 +108,9 @@ class PlannerConfig:
     # on this many further locations scored with the NeRF and never fitted (a diagnostic:
     # its time is reported apart and not counted in T_GP; 0: off).
     gain_check_samples: int = 20
+    # Share of the N_loc samples g_phi is fitted on (1: all, the paper's; an ablation below 1
+    # fits a random subset, drawn by its own generator so the mission's stays untouched).
+    gain_fit_fraction: float = 1.0
     # Path.
     l_step: float = 0.2
     lambda_gain: float = 0.5
@@ -163,7 +166,10 @@ class GainFieldMLP(nn.Module):
         return self.layers[-1](x)[:, 0]
 
     def fit(self, points: np.ndarray, gains: np.ndarray, epochs: int, lr: float) -> None:
-        opt = torch.optim.Adam(self.parameters(), lr=lr)
+        try:  # the fused kernel: a third less time for these 300 small steps on the CPU
+            opt = torch.optim.Adam(self.parameters(), lr=lr, fused=True)
+        except (RuntimeError, TypeError):
+            opt = torch.optim.Adam(self.parameters(), lr=lr)
         x = torch.tensor(points, dtype=torch.float32)
         y = torch.tensor(gains, dtype=torch.float32)
         for _ in range(epochs):
@@ -332,10 +338,10 @@ class GainFieldPlanner(ViewPathPlanner):
         weight of Eq. 4 unless ``depth_weight`` is off (V1, NeurAR's gain)."""
         if not views:
             return np.zeros(0)
-        poses = [view_pose(v.position, v.yaw, v.pitch) for v in views]
+        poses = _poses(views)
         u, w = nerf.uncertainty_pixels(self.camera, self.cfg.uncertainty_rays)
         rays = self.camera.pixel_rays(u, w)
-        rc = vol.cast_rays_batch(np.array(poses), rays)
+        rc = vol.cast_rays_batch(poses, rays)
         ok = rc.hit & (rc.depth >= vol.d_near) & (rc.depth <= vol.d_far)
         n = ok.sum(axis=1)
         d_v = np.where(n > 0, np.where(ok, rc.depth, 0.0).sum(axis=1) / np.maximum(n, 1), self.d_far)
@@ -352,8 +358,7 @@ class GainFieldPlanner(ViewPathPlanner):
         if cfg.filter and candidates and len(candidates[0]) > cfg.top_k:
             # The TSDF view cost of every direction of every location in one batch.
             flat = [v for vs in candidates for v in vs]
-            costs, _ = vol.view_costs(np.array([view_pose(v.position, v.yaw, v.pitch) for v in flat]),
-                                      self.filter_rays, cfg.view_cost)
+            costs, _ = vol.view_costs(_poses(flat), self.filter_rays, cfg.view_cost)
             k = 0
             for j, vs in enumerate(candidates):
                 keep = np.argsort(costs[k:k + len(vs)])[::-1][:cfg.top_k]
@@ -454,7 +459,7 @@ class GainFieldPlanner(ViewPathPlanner):
             n_loc=o.n_loc, top_k=o.top_k, filter_rays=o.filter_rays, uncertainty_rays=o.uncertainty_rays,
             mlp_width=o.mlp_width, mlp_layers=o.mlp_layers, mlp_epochs=o.mlp_epochs,
             lambda_gain=o.lambda_gain, lambda_rank=o.lambda_rank, max_expansions=o.max_expansions,
-            gain_check_samples=o.gain_check_samples)
+            gain_check_samples=o.gain_check_samples, gain_fit_fraction=o.gain_fit_fraction)
         cfg = PlannerConfig.for_scene(setup.scene, variant, seed=setup.seed, **overrides) \
             if setup.scene is not None else PlannerConfig.variant(variant, seed=setup.seed, **overrides)
         planner = cls(cfg, setup.camera, setup.flight_lo, setup.flight_hi, setup.scene_center, setup.d_far)
@@ -489,7 +494,11 @@ class GainFieldPlanner(ViewPathPlanner):
         t1 = time.perf_counter()
         extra = {}
         if cfg.gain_field:
-            model = fit_gain_field(locs, norm, self.lo, self.hi, cfg)
+            fit = slice(None)
+            if cfg.gain_fit_fraction < 1.0:
+                n_fit = max(2, int(round(cfg.gain_fit_fraction * len(locs))))
+                fit = np.random.default_rng([cfg.seed, self.steps_planned, 11]).permutation(len(locs))[:n_fit]
+            model = fit_gain_field(locs[fit], norm[fit], self.lo, self.hi, cfg)
             gain_fn = lambda pts: np.clip(model.predict(pts), 0.0, 1.0)  # noqa: E731
         else:
             scale = raw.max() if raw.max() > 0 else 1.0
@@ -591,6 +600,10 @@ class GainFieldPlanner(ViewPathPlanner):
         else:
             views += best(vol, nerf, end[None])
         return views
+
+
+def _poses(views: list[View]) -> np.ndarray:
+    return view_poses([v.position for v in views], [v.yaw for v in views], [v.pitch for v in views])
 
 
 class _QueryCounter:

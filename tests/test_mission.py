@@ -241,6 +241,12 @@ def test_evaluate_rescores_a_stored_mission_to_the_same_figures(two_runs, tmp_pa
               "seen_fraction"):
         assert again[k] == pytest.approx(ev[k], rel=1e-6, abs=1e-9), k
     assert again["views_evaluated"] == ev["views_evaluated"] and not again["scenario_fields_ignored"]
+    # the validation split (for comparing settings) goes to its own file, the test figures stay
+    assert main(["evaluate", str(out), "--out", str(tmp_path), "--split", "validation",
+                 "--test-views", "3", "--no-fine-tsdf"]) == 0
+    val = json.loads((tmp_path / "evaluation_validation.json").read_text())
+    assert val["protocol"]["split"] == "validation" and val["views_evaluated"] == 3
+    assert json.loads((tmp_path / "evaluation.json").read_text()) == again
     assert main(["evaluate", str(tmp_path)]) == 2
 
 

@@ -10,7 +10,7 @@ import trimesh
 from gainfield.camera import CameraModel, look_at, view_pose
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import psnr
-from gainfield.nerf import Nerf, NerfConfig, render_rays, sample_depths
+from gainfield.nerf import Nerf, NerfConfig, render_rays, render_variance, sample_depths
 from gainfield.plan import Handle, KeyframeLog
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
@@ -137,6 +137,43 @@ def test_batched_uncertainty_equals_one_view_at_a_time(box_scene):
     unweighted = Nerf(BOX_LO, BOX_HI, _cfg(weighted_uncertainty=False))
     unweighted.field.load_state_dict(nerf.field.state_dict())
     assert np.all(unweighted.view_uncertainty(CAM, poses) > together)
+
+
+def test_planning_variance_render_matches_the_full_render(box_scene):
+    """render_variance (the planner's view uncertainty) skips the colour branch where the
+    weight is below min_weight and reads no feature outside the box: at 0 it is the full
+    render's weighted variance; at 1e-3 each ray is off by at most S * 1e-3 * max sigma^2."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    X = _views(0.5, 2.0, 3, radius=3.5)
+    u, v = nerf.uncertainty_pixels(CAM, 200)
+    from gainfield.nerf import camera_rays
+
+    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*[camera_rays(CAM, x, u, v) for x in X]))
+    z = sample_depths(torch.full((len(o),), 3.0), nerf.cfg, None)
+    with torch.no_grad():
+        full = render_rays(nerf.field, o, d, z, nerf.background, True)
+        exact = render_variance(nerf.field, o, d, z, 0.0)
+        cheap = render_variance(nerf.field, o, d, z, 1e-3)
+        rgb, var, rho = nerf.field(*(t.reshape(-1, 3) for t in (
+            o[:, None] + z[..., None] * d[:, None], (d / d.norm(dim=1, keepdim=True))[:, None].expand(-1, z.shape[1], 3))))
+    outside = ~((nerf.field.normalise(o[:, None] + z[..., None] * d[:, None]).abs() <= 1).all(-1))
+    assert outside.any() and (full.weights < 1e-3).any()   # both shortcuts are exercised
+    assert torch.allclose(exact, full.variance, rtol=1e-5, atol=1e-7)
+    bound = z.shape[1] * 1e-3 * float(var.max())
+    assert float((cheap - full.variance).abs().max()) <= bound
+    assert not torch.equal(cheap, full.variance)
+
+
+def test_query_features_equal_the_training_features(box_scene):
+    """Big no-grad batches read each level's three planes in one stacked grid_sample: the
+    same features as the per-plane path that training differentiates."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 2))
+    xn = torch.rand(70000, 3) * 2 - 1
+    train_path = nerf.field.features(xn).detach()
+    with torch.no_grad():
+        query_path = nerf.field.features(xn)
+    assert torch.allclose(query_path, train_path, atol=1e-6)
 
 
 def test_non_finite_loss_is_skipped_and_model_untouched(box_scene):

@@ -281,6 +281,12 @@ def test_switches_change_behaviour():
     assert len(fitted_nerf.poses) <= sampled + 3 * len(fitted.views)
     assert len(direct_nerf.poses) >= sampled + direct.n_query
 
+    # gain_fit_fraction < 1 (an ablation): g_phi sees a subset, the mission's samples do not change
+    part = _planner(gain_field=True, gain_check_samples=0, gain_fit_fraction=0.5).plan_step(
+        vol, _RecordingNerf(), p_s)
+    assert np.array_equal(part.samples, fitted.samples)
+    assert part.extra["gphi_spearman_fit"] != fitted.extra["gphi_spearman_fit"]
+
     # IP cost off: the gain corridor that bends an informative path is ignored
     p0, p1 = np.array([-2.0, 0.0, 1.5]), np.array([2.0, 0.0, 1.5])
     gain = lambda q: ((q[:, 1] > 0.15) & (q[:, 1] < 1.5)).astype(float)  # noqa: E731

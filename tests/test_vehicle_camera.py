@@ -12,7 +12,7 @@ from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.systems.sensors import RgbdSensor
 
-from gainfield.camera import CameraModel, backproject, view_pose
+from gainfield.camera import CameraModel, backproject, view_pose, view_poses
 from gainfield.keyframe import Keyframe, load_keyframes
 from gainfield.noise import frame_rng, noise_preset
 from gainfield.rendering import GroundTruthRenderer, add_renderer, make_render_cameras, register_scene
@@ -180,3 +180,11 @@ def test_gimbal_pitch_is_clamped_to_its_range(cabin):
         X = vg.get_output_port(0).Eval(ctx).value(vg.camera_frame_id).GetAsMatrix4()
         pitch = math.degrees(math.asin(X[2, 2]))
         assert pitch == pytest.approx(expected, abs=1e-9)
+
+
+def test_view_poses_is_view_pose_of_each_view():
+    rng = np.random.default_rng(3)
+    p, yaw, pitch = rng.normal(size=(20, 3)), rng.uniform(-4, 4, 20), rng.uniform(-1.5, 1.5, 20)
+    batch = view_poses(p, yaw, pitch)
+    assert batch.shape == (20, 4, 4)
+    assert np.array_equal(batch, np.array([view_pose(p[i], yaw[i], pitch[i]) for i in range(20)]))
