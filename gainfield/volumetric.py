@@ -24,7 +24,8 @@ sampling radius l_s / 3 m.  Assumptions the papers leave open are marked "Assume
 - **IPP** (Schmid et al., RA-L 2020): one persistent tree of trajectory segments, grown
   every step by RRT*-like expansion (the new segment takes the parent that maximises its
   value), pruned where the map has made a segment untraversable, with gains re-computed
-  near the vehicle.  The gain of a segment's end is the reconstruction gain of the best of
+  near the vehicle; after a segment is executed its end is the root, the old root is
+  dropped and its other branches are rewired to the new root (RRT*'s root rewiring).  The gain of a segment's end is the reconstruction gain of the best of
   12 yaws: unobserved frontier voxels count 1, observed surface voxels the share a new
   measurement would add to their weight, w_new / (w_new + w); the value of a node is the
   best gain-over-cost ratio of a path through it (GlobalNormalizedGain); the root's child
@@ -378,19 +379,26 @@ class IppPlanner(_VolumetricPlanner):
             if np.linalg.norm(n.position - p0) <= self.update_radius:
                 n.gain, n.yaw = self.gain(vol, n.position)
 
-    def _reroot_at(self, new_root: int) -> None:
-        """The tree re-rooted at node ``new_root`` (the executed segment's end): the old root
-        becomes its child and keeps its other branches; parents precede children."""
-        n = len(self.nodes)
-        adj = [[] for _ in range(n)]
+    def _reroot_at(self, vol, new_root: int) -> None:
+        """The tree after executing the segment to ``new_root``: that node is the root.  The
+        old root (where the vehicle was) is dropped, as the reference's RRT* does with the
+        executed segment's start, so the vehicle cannot be sent back to it for the other
+        branches' sake; each other child of the old root is rewired to the new root with
+        its subtree where that segment is free, else dropped with it.  Parents precede
+        children."""
+        kids = [[] for _ in self.nodes]
         for i, x in enumerate(self.nodes):
             if x.parent >= 0:
-                adj[i].append(x.parent)
-                adj[x.parent].append(i)
+                kids[x.parent].append(i)
+        root = self.nodes[new_root].position
         order, parent = [new_root], {new_root: -1}
+        for c in kids[0]:
+            if c != new_root and self.free_segment(vol, root, self.nodes[c].position):
+                order.append(c)
+                parent[c] = new_root
         k = 0
         while k < len(order):
-            for c in adj[order[k]]:
+            for c in kids[order[k]]:
                 if c not in parent:
                     parent[c] = order[k]
                     order.append(c)
@@ -474,7 +482,7 @@ class IppPlanner(_VolumetricPlanner):
         node = self.nodes[best]
         view = View(node.position, node.yaw, self.pitch_at(node.position), node.gain)
         # Executed: the root moves to that segment's end; the rest of the tree stays.
-        self._reroot_at(best)
+        self._reroot_at(vol, best)
         return StepResult("ok", np.array([p0, node.position]), [view], goal=view, reached_goal=True,
                           expansions=tries, timing=timing,
                           extra={"nodes": len(self.nodes), "value": float(values[best])})

@@ -108,3 +108,23 @@ def test_each_baseline_steps_into_free_space_towards_the_unknown(cls):
     assert r.status.startswith("ok") and len(r.views) == 1
     assert vol.segments_free(r.path[:-1], r.path[1:], 0.3).all()
     assert math.cos(r.views[0].yaw) > 0.5, r.views[0].yaw
+
+
+def test_ipp_never_sends_the_vehicle_back_to_where_it_was():
+    """After a segment is executed the old root is gone from the tree (its other branches
+    hang from the new root), so a step cannot fly back to the previous position however
+    the branches behind it score: in a corridor seen from both ends, five steps visit five
+    different places (the tree once kept the old root and oscillated between two nodes)."""
+    wall = lambda p: (np.abs(p[..., 1]) > 1.2) & (np.abs(p[..., 2]) < 1.5)   # noqa: E731
+    vol = _map(observed=lambda p: np.ones(p.shape[:-1], bool), occupied=wall, weight=1.0)
+    planner = IppPlanner(_setup(d_f=3.0))
+    p = np.array([0.0, 0.0, 0.0])
+    visited = [p]
+    for step in range(5):
+        r = planner.plan(_request(vol, p, step + 1))
+        assert r.status == "ok"
+        old_root = [n for n in planner.nodes if np.linalg.norm(n.position - p) < 1e-9]
+        assert not old_root
+        p = r.path[-1]
+        assert min(np.linalg.norm(p - q) for q in visited) > 0.4
+        visited.append(p)
