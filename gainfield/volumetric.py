@@ -24,9 +24,10 @@ sampling radius l_s / 3 m.  Assumptions the papers leave open are marked "Assume
 - **IPP** (Schmid et al., RA-L 2020): one persistent tree of trajectory segments, grown
   every step by RRT*-like expansion (the new segment takes the parent that maximises its
   value), pruned where the map has made a segment untraversable, with gains re-computed
-  near the vehicle; after a segment is executed its end is the root, the old root is
-  dropped and its other branches are rewired to the new root (RRT*'s root rewiring).  The gain of a segment's end is the reconstruction gain of the best of
-  12 yaws: unobserved frontier voxels count 1, observed surface voxels the share a new
+  near the vehicle; after a segment is executed its end is the root and the old root's
+  other branches are rewired into the new root's tree, or hang from the old root,
+  re-inserted with no gain (the reference RRT*'s rewire_root / reinsert_root).  The gain
+  of a segment's end is the reconstruction gain of the best of 12 yaws: unobserved frontier voxels count 1, observed surface voxels the share a new
   measurement would add to their weight, w_new / (w_new + w); the value of a node is the
   best gain-over-cost ratio of a path through it (GlobalNormalizedGain); the root's child
   of the highest value is executed.
@@ -138,6 +139,7 @@ class _Node:
     yaw: float = 0.0
     score: float = 0.0
     length: float = 0.0     # path length from the root
+    visited: bool = False   # IPP: a re-inserted old root, seen already, whose gain stays 0
 
 
 class AepPlanner(_VolumetricPlanner):
@@ -373,43 +375,83 @@ class IppPlanner(_VolumetricPlanner):
                 continue
             keep[i] = len(nodes)
             nodes.append(_Node(n.position, keep[n.parent], n.gain, n.yaw, 0.0,
-                               float(np.linalg.norm(n.position - a))))
+                               float(np.linalg.norm(n.position - a)), n.visited))
         self.nodes = nodes
         for n in self.nodes[1:]:
-            if np.linalg.norm(n.position - p0) <= self.update_radius:
+            if not n.visited and np.linalg.norm(n.position - p0) <= self.update_radius:
                 n.gain, n.yaw = self.gain(vol, n.position)
 
     def _reroot_at(self, vol, new_root: int) -> None:
-        """The tree after executing the segment to ``new_root``: that node is the root.  The
-        old root (where the vehicle was) is dropped, as the reference's RRT* does with the
-        executed segment's start, so the vehicle cannot be sent back to it for the other
-        branches' sake; each other child of the old root is rewired to the new root with
-        its subtree where that segment is free, else dropped with it.  Parents precede
-        children."""
-        kids = [[] for _ in self.nodes]
-        for i, x in enumerate(self.nodes):
-            if x.parent >= 0:
-                kids[x.parent].append(i)
-        root = self.nodes[new_root].position
-        order, parent = [new_root], {new_root: -1}
-        for c in kids[0]:
-            if c != new_root and self.free_segment(vol, root, self.nodes[c].position):
-                order.append(c)
-                parent[c] = new_root
-        k = 0
-        while k < len(order):
-            for c in kids[order[k]]:
-                if c not in parent:
-                    parent[c] = order[k]
-                    order.append(c)
-            k += 1
-        index = {old: new for new, old in enumerate(order)}
+        """The tree after executing the segment to ``new_root``, as the reference's RRT*
+        rewires its root: that node becomes the root; each other branch of the old root is
+        moved, with its subtree, to the best parent (by the value of the path through it)
+        among the new root's tree within ``parent_radius`` over a free segment; the
+        branches that find none hang from the old root, re-inserted as a child of the new
+        root with no gain of its own (it has been seen: ``visited``), so they stay
+        reachable but nothing sends the vehicle back for the old root itself.  Parents
+        precede children."""
+        n = len(self.nodes)
+        parent = [x.parent for x in self.nodes]
+        parent[new_root] = -1
+        kids = [[] for _ in range(n)]
+        for i in range(1, n):
+            if i != new_root:
+                kids[parent[i]].append(i)
+
+        def subtree(r):
+            out, k = [r], 0
+            while k < len(out):
+                out += kids[out[k]]
+                k += 1
+            return out
+
+        tree = subtree(new_root)
+        sums = {new_root: (0.0, 0.0)}
+        for i in tree[1:]:
+            g, c = sums[parent[i]]
+            sums[i] = (g + self.nodes[i].gain, c + float(np.linalg.norm(
+                self.nodes[i].position - self.nodes[parent[i]].position)))
+        to_rewire = list(kids[0])
+        kids[0] = []
+        moved = True
+        while moved:
+            moved = False
+            for c in list(to_rewire):
+                q = self.nodes[c].position
+                best, best_v = -1, -math.inf
+                for a in tree:
+                    e = float(np.linalg.norm(q - self.nodes[a].position))
+                    if e > self.parent_radius or not self.free_segment(vol, self.nodes[a].position, q):
+                        continue
+                    v = (sums[a][0] + self.nodes[c].gain) / (sums[a][1] + e)
+                    if v > best_v:
+                        best, best_v = a, v
+                if best < 0:
+                    continue
+                parent[c] = best
+                kids[best].append(c)
+                to_rewire.remove(c)
+                for i in subtree(c):
+                    g, cc = sums[parent[i]]
+                    sums[i] = (g + self.nodes[i].gain, cc + float(np.linalg.norm(
+                        self.nodes[i].position - self.nodes[parent[i]].position)))
+                    tree.append(i)
+                moved = True
+        if to_rewire:
+            old = self.nodes[0]
+            old.gain, old.visited = 0.0, True
+            parent[0] = new_root
+            kids[new_root].append(0)
+            kids[0] = to_rewire
+        order = subtree(new_root)
+        index = {o: k for k, o in enumerate(order)}
         nodes = []
-        for old in order:
-            x = self.nodes[old]
-            pa = parent[old]
+        for o in order:
+            x = self.nodes[o]
+            pa = parent[o] if o != new_root else -1
             length = 0.0 if pa < 0 else float(np.linalg.norm(x.position - self.nodes[pa].position))
-            nodes.append(_Node(x.position, -1 if pa < 0 else index[pa], x.gain, x.yaw, 0.0, length))
+            nodes.append(_Node(x.position, -1 if pa < 0 else index[pa], x.gain, x.yaw, 0.0, length,
+                               x.visited))
         self.nodes = nodes
 
     def _expand(self, vol, p0) -> None:

@@ -111,10 +111,11 @@ def test_each_baseline_steps_into_free_space_towards_the_unknown(cls):
 
 
 def test_ipp_never_sends_the_vehicle_back_to_where_it_was():
-    """After a segment is executed the old root is gone from the tree (its other branches
-    hang from the new root), so a step cannot fly back to the previous position however
-    the branches behind it score: in a corridor seen from both ends, five steps visit five
-    different places (the tree once kept the old root and oscillated between two nodes)."""
+    """After a segment is executed the old root keeps no gain of its own: its other
+    branches are rewired into the new root's tree or hang from it, re-inserted as a
+    ``visited`` node whose gain stays 0, so a step cannot fly back to the previous position
+    for that position's sake: in a corridor, five steps visit five different places (the
+    tree once re-scored the old root and oscillated between two nodes)."""
     wall = lambda p: (np.abs(p[..., 1]) > 1.2) & (np.abs(p[..., 2]) < 1.5)   # noqa: E731
     vol = _map(observed=lambda p: np.ones(p.shape[:-1], bool), occupied=wall, weight=1.0)
     planner = IppPlanner(_setup(d_f=3.0))
@@ -123,8 +124,12 @@ def test_ipp_never_sends_the_vehicle_back_to_where_it_was():
     for step in range(5):
         r = planner.plan(_request(vol, p, step + 1))
         assert r.status == "ok"
-        old_root = [n for n in planner.nodes if np.linalg.norm(n.position - p) < 1e-9]
-        assert not old_root
+        at_old = [n for n in planner.nodes if np.linalg.norm(n.position - p) < 1e-9]
+        assert all(n.visited and n.gain == 0.0 for n in at_old)
         p = r.path[-1]
         assert min(np.linalg.norm(p - q) for q in visited) > 0.4
         visited.append(p)
+    # parents precede children, and every segment is free
+    for i, n in enumerate(planner.nodes[1:], start=1):
+        assert 0 <= n.parent < i
+        assert planner.free_segment(vol, planner.nodes[n.parent].position, n.position)
