@@ -27,10 +27,13 @@ sampling radius l_s / 3 m.  Assumptions the papers leave open are marked "Assume
   near the vehicle; after a segment is executed its end is the root and the old root's
   other branches are rewired into the new root's tree, or hang from the old root,
   re-inserted with no gain (the reference RRT*'s rewire_root / reinsert_root).  The gain
-  of a segment's end is the reconstruction gain of the best of 12 yaws: unobserved frontier voxels count 1, observed surface voxels the share a new
-  measurement would add to their weight, w_new / (w_new + w); the value of a node is the
+  of a segment's end is the reconstruction gain of the best of 12 yaws, counted inside the
+  target volume (the scene's evaluation box, as the reference counts its target bounding
+  volume): unobserved frontier voxels count 1, observed surface voxels the share a new
+  measurement would add to their weight, w_new / (w_new + w).  The value of a node is the
   best gain-over-cost ratio of a path through it (GlobalNormalizedGain); the root's child
-  of the highest value is executed.
+  of the highest value is executed.  New nodes are sampled in the flight volume (outside
+  samples rejected, not clipped onto its faces).
 """
 
 from __future__ import annotations
@@ -309,6 +312,13 @@ class IppPlanner(_VolumetricPlanner):
         self.min_spacing, self.parent_radius, self.update_radius = min_spacing * k, parent_radius * k, update_radius * k
         self.expansions, self.max_tries = expansions, max_tries
         self.d_u = 0.5 * (setup.planning.d_min + setup.planning.d_max)
+        # The reference's evaluator counts voxels in a target bounding volume only (its
+        # /target_bounding_volume): here the scene's evaluation box, the region to be
+        # reconstructed (without a scene: the flight volume).
+        if setup.scene is not None:
+            self.target_lo, self.target_hi = setup.scene.evaluation_bounds()
+        else:
+            self.target_lo, self.target_hi = self.lo, self.hi
         self.nodes: list[_Node] = []
         self._frontier = (None, None)
 
@@ -322,20 +332,28 @@ class IppPlanner(_VolumetricPlanner):
         if key is None or key[0] is not vol or key[1] != vol.version:
             st = vol.states()
             near_occ = ndimage.binary_dilation(st == OCCUPIED, structure=np.ones((3, 3, 3), bool))
-            self._frontier = ((vol, vol.version), near_occ & (st == UNOBSERVED))
+            self._frontier = ((vol, vol.version), near_occ & (st == UNOBSERVED), self.in_target(vol))
         return self._frontier[1]
+
+    def in_target(self, vol) -> np.ndarray:
+        """Voxels whose centre lies in the target volume (a grid of the map's shape)."""
+        axes = [vol.origin[k] + vol.voxel_size * np.arange(vol.dims[k]) for k in range(3)]
+        inside = [(a >= self.target_lo[k]) & (a <= self.target_hi[k]) for k, a in enumerate(axes)]
+        return inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
 
     def gain(self, vol, p) -> tuple[float, float]:
         front = self.frontier(vol)
+        target = self._frontier[2]
         weight = vol.weight
 
         def value(st, idx, r):
-            f = front[idx[..., 0], idx[..., 1], idx[..., 2]] & (st == UNOBSERVED)
-            w = weight[idx[..., 0], idx[..., 1], idx[..., 2]]
+            i, j, k = idx[..., 0], idx[..., 1], idx[..., 2]
+            f = front[i, j, k] & (st == UNOBSERVED)
+            w = weight[i, j, k]
             w_new = (self.d_u / np.maximum(r, 1e-3)) ** 2
             impact = np.where(st == OCCUPIED, w_new / (w_new + w), 0.0)
             impact = np.where(impact > 0.01, impact, 0.0)
-            return f.astype(float) + impact
+            return (f.astype(float) + impact) * target[i, j, k]
 
         cols, az = sector(vol, p, self.pitch_at(p), self.vfov, self.r_max, value, weight_volume=False)
         return best_window(cols, az, self.hfov)
@@ -460,12 +478,13 @@ class IppPlanner(_VolumetricPlanner):
         if near_root < 10:
             u = self.rng.normal(size=3)
             s = p0 + u / np.linalg.norm(u) * self.segment
+            if not _in(s, self.lo, self.hi):
+                return            # rejected, not clipped: clipping piles nodes on the bounds
         else:
-            half = float(np.linalg.norm(self.hi - self.lo))
-            s = p0 + self.rng.uniform(-half, half, 3)
+            s = self.rng.uniform(self.lo, self.hi)
         from gainfield.planner import steer
 
-        j, q = steer(arr, np.clip(s, self.lo, self.hi), self.segment)
+        j, q = steer(arr, s, self.segment)
         if q is None:
             return
         # Crop at the first untraversable point, less the crop margin.

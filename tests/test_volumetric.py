@@ -89,6 +89,19 @@ def test_ipp_gain_counts_frontier_voxels_and_the_weight_a_view_would_add():
     assert g_front >= g + 0.9 * rays
 
 
+def test_ipp_gain_counts_only_the_target_volume():
+    """The reference counts voxels in its target bounding volume only: a wall outside the
+    target box adds nothing, the same wall inside it does."""
+    ipp = IppPlanner(_setup(d_f=3.0))
+    wall = lambda p: np.abs(p[..., 0] - ipp.d_u - 0.05) < 0.05   # noqa: E731
+    vol = _map(observed=lambda p: np.ones(p.shape[:-1], bool), occupied=wall)
+    g_all, _ = ipp.gain(vol, P)
+    ipp.target_lo, ipp.target_hi = np.array([-5.0, -5.0, -5.0]), np.array([1.0, 5.0, 5.0])
+    ipp._frontier = (None, None)
+    g_out, _ = ipp.gain(vol, P)
+    assert g_all > 0 and g_out == 0.0
+
+
 def _request(vol, p, step=1):
     return PlanRequest(position=np.asarray(p, float), yaw=0.0, state=np.zeros(12), occupancy=vol,
                        model=None, keyframes=[], budget_left=10, step=step)
