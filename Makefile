@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/tsdf_benchmark.py
 	$(VENV)/bin/python benchmarks/nerf_benchmark.py
 	$(VENV)/bin/python benchmarks/planner_benchmark.py
+	$(VENV)/bin/python benchmarks/gain_field_benchmark.py
 	$(VENV)/bin/python benchmarks/mission_benchmark.py
 
 clean:
