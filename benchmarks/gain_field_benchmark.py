@@ -19,45 +19,22 @@ with the held-out gains (mean +- sd over positions) and its fit time:
 This chose the default (the paper's fit), see the README.
 """
 
-import argparse
 import math
 import time
 
 import numpy as np
-import torch
 
-from gainfield.camera import look_at, view_pose
-from gainfield.keyframe import Keyframe
-from gainfield.nerf import Nerf, config_for_scene, field_box
+import _half_ring
 from gainfield.planner import GainFieldMLP, GainFieldPlanner, PlannerConfig, spearman
-from gainfield.rendering import GroundTruthRenderer
-from gainfield.scene import load_scene
-from gainfield.tsdf import make_volume_factory
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--keyframes", type=int, default=8)
-    parser.add_argument("--train", type=int, default=300)
+    parser = _half_ring.parser(__doc__)
     parser.add_argument("--positions", type=int, default=8)
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    scene = load_scene("cabin")
-    cam = scene.camera_model()
-    r = GroundTruthRenderer(scene)
-    c = np.array(scene.config.scene_center)
-    vol = make_volume_factory(scene)()
-    nerf = Nerf(*field_box(scene), config_for_scene(scene))
-    for k in range(args.keyframes):
-        a = math.pi * k / args.keyframes
-        p = c + np.array([3.6 * math.cos(a), 3.6 * math.sin(a), 0.3])
-        X = view_pose(p, *look_at(p, c))
-        rgb, d = r.render(X)
-        vol.integrate(d, cam, X)
-        nerf.add_keyframe(Keyframe(rgb, d, X, cam.K, float(k), k))
-    nerf.train(args.train)
-    lo, hi = scene.flight_bounds()
+    ring = _half_ring.half_ring(args.keyframes, args.train, args.threads)
+    scene, cam, c, vol, nerf, lo, hi = (ring.scene, ring.cam, ring.center, ring.volume, ring.nerf,
+                                        ring.lo, ring.hi)
     cfg = PlannerConfig.for_scene(scene, "V6", uncertainty_rays=400)
     fits = {"paper": (1.0, 300, None), "80%": (0.8, 300, None), "1000 epochs": (1.0, 1000, None),
             "rank target": (1.0, 300, "rank"), "sqrt target": (1.0, 300, "sqrt"),
@@ -96,7 +73,7 @@ def main():
         v = np.array(rho[name], float)
         d = v - base
         sem = np.nanstd(d, ddof=1) / math.sqrt(len(d)) if len(d) > 1 else float("nan")
-        print(f"{name:14s} {np.nanmean(v):18.3f} {np.nanstd(v, ddof=1):5.3f} "
+        print(f"{name:14s} {np.nanmean(v):18.3f} {(np.nanstd(v, ddof=1) if len(v) > 1 else math.nan):5.3f} "
               f"{np.nanmean(d):+14.3f} +- {sem:4.3f} {np.mean(secs[name]):6.2f}")
 
 

@@ -13,44 +13,22 @@ samples, and N / T_query for g_phi and for the NeRF.  Goals on 2 cores: T_SP <= 
 for the cabin mission); a map with no free space gives up in < 5 s.
 """
 
-import argparse
-import math
 import time
 
 import numpy as np
-import torch
 
-from gainfield.camera import look_at, view_pose
-from gainfield.keyframe import Keyframe
-from gainfield.nerf import Nerf, config_for_scene, field_box
+import _half_ring
+from gainfield.camera import view_pose
 from gainfield.planner import GainFieldPlanner, PlannerConfig, fit_gain_field
-from gainfield.rendering import GroundTruthRenderer
-from gainfield.scene import load_scene
 from gainfield.tsdf import make_volume_factory
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--keyframes", type=int, default=8)
-    parser.add_argument("--train", type=int, default=300)
-    parser.add_argument("--threads", type=int, default=2)
+    parser = _half_ring.parser(__doc__)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    scene = load_scene("cabin")
-    cam = scene.camera_model()
-    r = GroundTruthRenderer(scene)
-    c = np.array(scene.config.scene_center)
-    vol = make_volume_factory(scene)()
-    nerf = Nerf(*field_box(scene), config_for_scene(scene))
-    for k in range(args.keyframes):
-        a = math.pi * k / args.keyframes  # half a ring: one side of the cabin seen
-        p = c + np.array([3.6 * math.cos(a), 3.6 * math.sin(a), 0.3])
-        X = view_pose(p, *look_at(p, c))
-        rgb, d = r.render(X)
-        vol.integrate(d, cam, X)
-        nerf.add_keyframe(Keyframe(rgb, d, X, cam.K, float(k), k))
-    nerf.train(args.train)
-    lo, hi = scene.flight_bounds()
+    ring = _half_ring.half_ring(args.keyframes, args.train, args.threads)
+    scene, cam, c, vol, nerf, lo, hi = (ring.scene, ring.cam, ring.center, ring.volume, ring.nerf,
+                                        ring.lo, ring.hi)
     p_s = c + np.array([3.6, 0.0, 0.3])
     print(f"cabin, {args.keyframes} keyframes, NeRF trained {args.train} steps, torch threads {args.threads}")
     print(f"{'variant':8s} {'T_s':>7s} {'T_train':>8s} {'T_query':>8s} {'N_query':>8s} "
