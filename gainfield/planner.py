@@ -646,7 +646,7 @@ def _clearance(vol: TsdfVolume, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _edges_free(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float,
+def edges_free(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float,
                 escape: np.ndarray | None = None) -> np.ndarray:
     """Free edges a[k] -> b[k] at ``inflation``; where ``escape[k]`` (an edge from a node
     inside inflated space: the map can grow around the vehicle), free through empty voxels
@@ -782,7 +782,7 @@ def informative_rrt(vol: TsdfVolume, p_s, p_g, gain, cfg: PlannerConfig, lo, hi,
         close = np.flatnonzero(np.linalg.norm(arr - q, axis=1) <= cfg.rrt_neighbour_radius)
         if near_i not in close:
             close = np.append(close, near_i)
-        free = _edges_free(vol, arr[close], np.repeat(q[None], len(close), 0), cfg.inflation,
+        free = edges_free(vol, arr[close], np.repeat(q[None], len(close), 0), cfg.inflation,
                            np.array(blocked)[close])
         if not free.any():
             continue
@@ -856,7 +856,7 @@ def neurar_rrt(vol: TsdfVolume, p_s, p_g, space: np.ndarray, cfg: PlannerConfig,
         near_i, q = steer(arr, target, step)
         if q is None:
             continue
-        if not _in_bounds(q[None], lo, hi)[0] or not _edges_free(
+        if not _in_bounds(q[None], lo, hi)[0] or not edges_free(
                 vol, arr[near_i], q, cfg.inflation, np.array([blocked[near_i]]))[0]:
             continue
         nodes.append(q)

@@ -126,8 +126,17 @@ class _VolumetricPlanner(ViewPathPlanner):
         return float(look_at(p, self.center)[1])
 
     def free_segment(self, vol, a, b) -> bool:
-        return bool(_in(b, self.lo, self.hi) and vol.segments_free(np.asarray(a)[None], np.asarray(b)[None],
-                                                                  self.inflation)[0])
+        """A segment the vehicle may fly: inside the flight volume and free at the inflation
+        radius; from a start inside inflated space (the map can grow around the vehicle),
+        free through empty voxels and towards more clearance, as the gain-field planners
+        leave such a start (otherwise every segment from it is blocked and the tree dies)."""
+        from gainfield.planner import edges_free
+
+        a, b = np.asarray(a, float)[None], np.asarray(b, float)[None]
+        if not _in(b[0], self.lo, self.hi):
+            return False
+        escape = ~vol.free_at(a, self.inflation)
+        return bool(edges_free(vol, a, b, self.inflation, escape)[0])
 
 
 def _in(p, lo, hi) -> bool:
@@ -492,6 +501,12 @@ class IppPlanner(_VolumetricPlanner):
         ts = np.linspace(0.0, 1.0, max(2, int(L / (0.5 * vol.voxel_size)) + 1))
         pts = arr[j] + (q - arr[j]) * ts[:, None]
         ok = vol.free_at(pts, self.inflation) & np.all((pts >= self.lo) & (pts <= self.hi), axis=1)
+        if not ok[0]:
+            # The parent is inside inflated space: no cropping, the whole segment must leave
+            # it by the escape rule (free_segment).
+            if not self.free_segment(vol, arr[j], q):
+                return
+            ok[:] = True
         if not ok.all():
             bad = int(np.argmin(ok))
             L = max(0.0, ts[bad] * L - self.crop)

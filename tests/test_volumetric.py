@@ -146,3 +146,22 @@ def test_ipp_never_sends_the_vehicle_back_to_where_it_was():
     for i, n in enumerate(planner.nodes[1:], start=1):
         assert 0 <= n.parent < i
         assert planner.free_segment(vol, planner.nodes[n.parent].position, n.position)
+
+
+@pytest.mark.parametrize("cls", [AepPlanner, IppPlanner])
+def test_each_baseline_leaves_a_start_inside_inflated_space(cls):
+    """The map can grow around the vehicle: a wall seen 0.2 m away puts it inside the
+    inflation radius.  Every segment from there was blocked, the tree died and the mission
+    ended early (IPP, cabin seed 1: 'the tree has no segment from here' at 19 of 28 views).
+    A step must leave along empty voxels, away from the wall, and fly on from there."""
+    wall = lambda p: (p[..., 0] > 0.0) & (p[..., 0] < 0.3) & (np.abs(p[..., 2]) < 2.0)   # noqa: E731
+    vol = _map(observed=lambda p: p[..., 0] < 0.0, occupied=wall, weight=1.0)
+    planner = cls(_setup(d_f=3.0))
+    p = np.array([-0.2, 0.0, 0.0])
+    assert not vol.free_at(p[None], planner.inflation)[0]
+    r = planner.plan(_request(vol, p))
+    assert r.status.startswith("ok") and len(r.views) == 1, r.status
+    assert vol.segments_free(r.path[:-1], r.path[1:], 0.0).all()      # through empty voxels only
+    assert r.path[-1][0] < p[0]                                       # away from the wall
+    r2 = planner.plan(_request(vol, r.path[-1], step=2))
+    assert r2.status.startswith("ok"), r2.status
