@@ -7,7 +7,9 @@ capture (gainfield.fine_tsdf, scored by the same protocol as the NeRF).
 Both are written from their papers and from the behaviour of their public code (AEP:
 mseln/aeplanner; IPP: ethz-asl/mav_active_3d_planning), on the same vehicle, camera,
 occupancy map, collision checks (segments at the scene's inflation radius, unknown space
-not traversable) and view budget as the gain-field planner.  One planning step executes
+not traversable; from a start the map has grown around, inside the inflation radius, along
+empty voxels towards more clearance, as the gain-field planners leave it) and view budget as
+the gain-field planner.  One planning step executes
 what the published planner executes (AEP: the first edge of the best branch; IPP: one
 segment), and its end is one captured view.  Lengths are the published ones for a
 cabin-sized scene (voxels of 0.1-0.2 m, sampling radius 3 m) scaled with the scene's
