@@ -331,12 +331,13 @@ class IppPlanner(_VolumetricPlanner):
         else:
             self.target_lo, self.target_hi = self.lo, self.hi
         self.nodes: list[_Node] = []
-        self._frontier = (None, None)
+        self._frontier = (None, None, None)   # (map, version), frontier voxels, target voxels
 
     # -- gain -------------------------------------------------------------------------------
-    def frontier(self, vol) -> np.ndarray:
+    def frontier(self, vol) -> tuple[np.ndarray, np.ndarray]:
         """Unobserved voxels next to an occupied one (26-neighbours): where surface continues
-        into the unknown (the code: the first known neighbour is occupied)."""
+        into the unknown (the code: the first known neighbour is occupied); and the voxels of
+        the target volume.  Both cached per map version."""
         from scipy import ndimage
 
         key = self._frontier[0]
@@ -344,7 +345,7 @@ class IppPlanner(_VolumetricPlanner):
             st = vol.states()
             near_occ = ndimage.binary_dilation(st == OCCUPIED, structure=np.ones((3, 3, 3), bool))
             self._frontier = ((vol, vol.version), near_occ & (st == UNOBSERVED), self.in_target(vol))
-        return self._frontier[1]
+        return self._frontier[1], self._frontier[2]
 
     def in_target(self, vol) -> np.ndarray:
         """Voxels whose centre lies in the target volume (a grid of the map's shape)."""
@@ -353,8 +354,7 @@ class IppPlanner(_VolumetricPlanner):
         return inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
 
     def gain(self, vol, p) -> tuple[float, float]:
-        front = self.frontier(vol)
-        target = self._frontier[2]
+        front, target = self.frontier(vol)
         weight = vol.weight
 
         def value(st, idx, r):

@@ -97,7 +97,7 @@ def test_ipp_gain_counts_only_the_target_volume():
     vol = _map(observed=lambda p: np.ones(p.shape[:-1], bool), occupied=wall)
     g_all, _ = ipp.gain(vol, P)
     ipp.target_lo, ipp.target_hi = np.array([-5.0, -5.0, -5.0]), np.array([1.0, 5.0, 5.0])
-    ipp._frontier = (None, None)
+    ipp._frontier = (None, None, None)
     g_out, _ = ipp.gain(vol, P)
     assert g_all > 0 and g_out == 0.0
 
