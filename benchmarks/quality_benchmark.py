@@ -2,10 +2,16 @@
 
     python benchmarks/quality_benchmark.py [--scene cabin] [--method V6] [--seeds 0 1 2]
                                            [--out runs/quality] [--table-only]
+                                           [--from-grid runs/bench]
 
 Runs (or, when its folder already holds a finished, evaluated mission, re-reads) one
-full-size mission per seed, then prints per seed and as mean +- 95% interval (Student t
-over seeds): PSNR / SSIM / depth L1 on the scene's test views (each seed's own s.e.m.
+full-size mission per seed; or, with ``--from-grid``, takes the missions that
+``gainfield benchmark`` flew into that folder (``<scene>/<method>/seed<k>``) and, where
+they were scored on fewer than all of the scene's test views, re-scores each stored
+mission on all of them (``gainfield evaluate RUN --test-views 0``, written to the run's
+``evaluation.json``; its ``metrics.json`` is left as it is; the re-score's wall time stands
+for the evaluation's). Then it prints per seed and as mean +- 95% interval (Student t over
+seeds): PSNR / SSIM / depth L1 on the scene's test views (each seed's own s.e.m.
 over views beside it), Accuracy / Completion / C.R., the seen fraction, the rank
 correlation of predicted uncertainty with error, the fine-TSDF reference of the same
 keyframes, the protocol's ceiling, the paper's figures and the issue's goals, and the wall
@@ -38,6 +44,28 @@ def finished(folder: Path) -> dict | None:
     return r if "evaluation" in r and r.get("status") != "running" else None
 
 
+def from_grid(folder: Path, table_only: bool) -> dict | None:
+    """A grid mission's record with its evaluation on all of the scene's test views: the
+    stored ``evaluation.json`` when it scored the whole test set, else a fresh re-score
+    (unless ``table_only``); the evaluation's wall time replaces the mission's own."""
+    r = finished(folder)
+    if r is None:
+        return None
+    stored = folder / "evaluation.json"
+    ev = json.loads(stored.read_text()) if stored.is_file() else None
+    if ev is None or ev.get("protocol", {}).get("scenario", {}).get("test_views") != 0:
+        if table_only:
+            return None
+        from gainfield.diagrams.evaluate import rescore
+
+        ev = rescore(folder, test_views=0)
+    r = dict(r, evaluation=ev)
+    wall = dict(r["wall_time_s"], evaluation_s=sum(ev["wall_s"].values()))
+    r["wall_time_s"] = wall
+    r["wall_time_total_s"] = wall["flight_loop_s"] + wall["final_training_s"] + wall["evaluation_s"]
+    return r
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scene", default="cabin")
@@ -45,9 +73,21 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", default="runs/quality")
     parser.add_argument("--table-only", action="store_true", help="aggregate what is there, run nothing")
+    parser.add_argument("--from-grid", metavar="DIR",
+                        help="use the missions `gainfield benchmark --out DIR` flew, re-scored on all test views")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of a --from-grid re-score")
     args = parser.parse_args()
+    if args.from_grid:
+        import torch
+
+        torch.set_num_threads(args.threads)
     runs = []
     for seed in args.seeds:
+        if args.from_grid:
+            r = from_grid(Path(args.from_grid) / args.scene / args.method / f"seed{seed}", args.table_only)
+            if r is not None:
+                runs.append((seed, r))
+            continue
         folder = Path(args.out) / f"{args.scene}-{args.method.lower()}-seed{seed}"
         r = finished(folder)
         if r is None and not args.table_only:
