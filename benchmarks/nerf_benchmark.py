@@ -2,6 +2,7 @@
 wall time, ms per training step, ms per uncertainty query.
 
     python benchmarks/nerf_benchmark.py [--budget 300] [--views 8] [--threads 2]
+    python benchmarks/nerf_benchmark.py --iterations 1750 4250 [--final-lr-end 0.1] [--set w_tv=1e-3]
 
 The keyframes are rendered by the project around the building (two rings, 14 azimuths);
 held-out views are evenly spread validation views of the scene (never its test views); at query time the NeRF samples
@@ -51,6 +52,9 @@ def main():
     parser.add_argument("--iterations", type=int, nargs="+", default=None,
                         help="evaluate after these iteration counts instead of wall-time checkpoints "
                              "(a comparison of settings that does not depend on the machine's load)")
+    parser.add_argument("--final-lr-end", type=float, default=1.0,
+                        help="with --iterations: train the last segment with the learning rates "
+                             "decaying to this factor of their base (an annealed final training)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="NerfConfig overrides, e.g. w_depth=5 resolutions=64,256")
     args = parser.parse_args()
@@ -86,9 +90,12 @@ def main():
     print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'+-sem':>6s} {'depth L1 cm':>11s} {'ms/step':>8s}")
     checkpoints = args.checkpoints or [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
     trained = 0.0
-    for c in (args.iterations or checkpoints):
+    marks = args.iterations or checkpoints
+    for c in marks:
         t0 = time.perf_counter()
         n0 = nerf.iteration
+        if args.iterations and c == marks[-1] and args.final_lr_end != 1.0:
+            nerf.train(c - nerf.iteration, lr_end=args.final_lr_end)
         while ((nerf.iteration < c and nerf.skipped_steps < c) if args.iterations
                else (trained + (time.perf_counter() - t0) < c)):
             nerf.train_step()

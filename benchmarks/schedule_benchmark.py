@@ -1,6 +1,6 @@
 """How much final training a mission's NeRF is worth, on the validation views.
 
-    python benchmarks/schedule_benchmark.py RUN [--extra 0 500 1000 2000] [--views 24]
+    python benchmarks/schedule_benchmark.py RUN [--extra 0 500 1000 2000] [--views 24] [--lr-end 0.1]
 
 Loads a stored mission (its keyframes and its NeRF after the final training, with the
 optimiser's and generators' states, so training on continues exactly as a longer final
@@ -8,6 +8,8 @@ training would), trains it on in steps to each ``--extra`` count of further iter
 and scores each on ``--views`` evenly spread *validation* views (never the test views):
 PSNR (mean +- s.e.m.), SSIM, depth L1, and the fused-depth mesh's Acc / Comp / C.R. against
 the ground truth, with the training seconds.  This chooses ``nerf.final_iterations``.
+With ``--lr-end F`` each increment is trained with the learning rates decaying
+geometrically to F times their base (``nerf.final_lr_end``, an annealed final training).
 """
 
 import argparse
@@ -22,6 +24,8 @@ def main():
     parser.add_argument("run", help="a mission's results folder")
     parser.add_argument("--extra", type=int, nargs="+", default=[0, 500, 1000, 2000])
     parser.add_argument("--views", type=int, default=24, help="validation views scored")
+    parser.add_argument("--lr-end", type=float, default=1.0,
+                        help="each increment's learning rates decay to this factor of their base")
     args = parser.parse_args()
     s, scene, keyframes, nerf, volume, _ = load_run(args.run)
     ev = Evaluation(scene, keyframes[0].camera(), points=s.evaluation.points, subset=args.views,
@@ -35,7 +39,7 @@ def main():
     train_s = 0.0
     for extra in sorted(args.extra):
         t = time.perf_counter()
-        nerf.train(extra - done)
+        nerf.train(extra - done, lr_end=args.lr_end)
         train_s += time.perf_counter() - t
         done = extra
         rec, _ = evaluate_nerf(ev, nerf, volume, keyframes, s.evaluation.mesh_method,

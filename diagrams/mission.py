@@ -441,12 +441,15 @@ def _final_training(m: Mission) -> float:
     """After the flight: the keyframes captured since the trainer's and the mapper's last
     scheduled update (the last views: the flight ends within 50 ms of the last capture)
     are added to the NeRF and fused into the map, then the NeRF trains
-    ``nerf.final_iterations`` more steps.  Returns its wall time."""
+    ``nerf.final_iterations`` more steps, its learning rates decaying to
+    ``nerf.final_lr_end`` times their base over the last ``nerf.final_lr_decay_fraction``
+    of them.  Returns its wall time."""
     t = time.perf_counter()
     m.mapper.fuse(m.stack.log)
     if m.trainer is not None:
         m.trainer.ingest(m.stack.log)
-        m.trainer.train_now(m.scenario.nerf.final_iterations)
+        n = m.scenario.nerf
+        m.trainer.train_now(n.final_iterations, n.final_lr_end, n.final_lr_decay_fraction)
     return time.perf_counter() - t
 
 

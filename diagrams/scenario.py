@@ -37,6 +37,12 @@ class ScenarioNerfConfig:
     # run, 24 views): +0 / 500 / 1000 / 2000 after the 500 it had gave 24.30 / 24.52 / 24.64 /
     # 24.78 dB and Acc 2.15 / 2.12 / 1.91 / 1.70 cm, at 55 ms a step on 2 cores.
     final_iterations: int = 2500
+    # The final training's learning rates decay geometrically to final_lr_end x their base
+    # over the last final_lr_decay_fraction of it.  Off by default: on the validation views
+    # of the cabin V6 seeds 0-2, 0.1 over all of it gave +0.31 dB PSNR but a worse surface on
+    # every seed (C.R. -0.015 to -0.040, Acc +0.06 to +0.29 cm); see the README.
+    final_lr_end: float = 1.0
+    final_lr_decay_fraction: float = 1.0
     rays_per_step: int = 1024
     resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
     channels: int = 8
@@ -212,6 +218,8 @@ RULES = [
     ("nerf.period", _positive, "> 0 simulated seconds", 0.0),
     ("nerf.iterations", _non_negative, ">= 0", -1),
     ("nerf.final_iterations", _non_negative, ">= 0", -5),
+    ("nerf.final_lr_end", lambda x: 0 < x <= 1, "in (0, 1] (1: no decay)", 0.0),
+    ("nerf.final_lr_decay_fraction", lambda x: 0 < x <= 1, "in (0, 1]", 1.5),
     ("nerf.rays_per_step", _positive, "> 0", 0),
     ("nerf.resolutions", lambda x: len(x) > 0 and all(r > 0 for r in x), "a non-empty list of positive ints", []),
     ("nerf.channels", _positive, "> 0", 0),

@@ -374,8 +374,31 @@ class Nerf:
         self.last_psnr = -10.0 * math.log10(max(mse, 1e-12))
         return value
 
-    def train(self, iterations: int) -> list[float]:
-        return [self.train_step() for _ in range(iterations)]
+    def train(self, iterations: int, lr_end: float = 1.0, decay_fraction: float = 1.0) -> list[float]:
+        """``iterations`` training steps; with ``lr_end`` < 1 the learning rates decay
+        geometrically from their base values to ``lr_end`` times those over the last
+        ``decay_fraction`` of the steps (an annealed final training: the last steps settle
+        instead of jittering at the base rate), and are back at their base values afterwards."""
+        if not 0.0 < lr_end <= 1.0:
+            raise ValueError(f"Nerf.train: lr_end must be in (0, 1], got {lr_end}")
+        if not 0.0 < decay_fraction <= 1.0:
+            raise ValueError(f"Nerf.train: decay_fraction must be in (0, 1], got {decay_fraction}")
+        decay = int(round(decay_fraction * iterations))
+        if lr_end == 1.0 or decay <= 1:
+            return [self.train_step() for _ in range(iterations)]
+        base = [g["lr"] for g in self.optimizer.param_groups]
+        start = iterations - decay
+        losses = []
+        try:
+            for k in range(iterations):
+                factor = lr_end ** (max(0, k - start) / (decay - 1))
+                for g, lr in zip(self.optimizer.param_groups, base):
+                    g["lr"] = lr * factor
+                losses.append(self.train_step())
+        finally:
+            for g, lr in zip(self.optimizer.param_groups, base):
+                g["lr"] = lr
+        return losses
 
     # -- queries ------------------------------------------------------------------------------
     @torch.no_grad()

@@ -53,11 +53,11 @@ class NerfTrainer(LeafSystem):
             self.nerf.add_keyframe(kf)
         return len(new)
 
-    def train_now(self, iterations: int) -> None:
-        """Extra training outside the schedule (e.g. before the final evaluation)."""
+    def train_now(self, iterations: int, lr_end: float = 1.0, decay_fraction: float = 1.0) -> None:
+        """Extra training outside the schedule (e.g. before the final evaluation; ``lr_end``
+        and ``decay_fraction``: see :meth:`Nerf.train`)."""
         t = time.perf_counter()
-        for _ in range(iterations):
-            self.nerf.train_step()
+        self.nerf.train(iterations, lr_end, decay_fraction)
         self.train_seconds += time.perf_counter() - t
 
     def Train(self, context, discrete_state):

@@ -114,6 +114,32 @@ def test_two_runs_with_one_seed_give_identical_losses(box_scene):
     assert nerf.train(30) != runs[0]
 
 
+def test_annealed_training_decays_the_rates_to_lr_end_and_restores_them(box_scene):
+    torch.set_num_threads(1)
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=7)
+    base = [g["lr"] for g in nerf.optimizer.param_groups]
+    seen = []
+    step = nerf.train_step
+    nerf.train_step = lambda: (seen.append([g["lr"] for g in nerf.optimizer.param_groups]), step())[1]
+    nerf.train(5, lr_end=0.1)
+    assert seen[0] == pytest.approx(base)
+    assert seen[-1] == pytest.approx([0.1 * b for b in base])
+    assert seen[2] == pytest.approx([math.sqrt(0.1) * b for b in base])   # geometric
+    assert [g["lr"] for g in nerf.optimizer.param_groups] == base
+    assert nerf.iteration == 5
+    seen.clear()   # decaying over the last 40% only: constant, then down to lr_end
+    nerf.train(5, lr_end=0.1, decay_fraction=0.4)
+    assert [x[0] / base[0] for x in seen] == pytest.approx([1, 1, 1, 1, 0.1])
+    with pytest.raises(ValueError, match="decay_fraction"):
+        nerf.train(3, lr_end=0.5, decay_fraction=0.0)
+    # lr_end 1 is the plain loop: the same losses as train_step alone, seed for seed
+    a, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=7)
+    b, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=7)
+    assert a.train(10, lr_end=1.0) == [b.train_step() for _ in range(10)]
+    with pytest.raises(ValueError, match="lr_end"):
+        a.train(3, lr_end=0.0)
+
+
 def test_save_load_round_trip_gives_identical_renders(box_scene, tmp_path):
     nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=3)
     nerf.train(20)
