@@ -58,6 +58,8 @@ def main():
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="NerfConfig overrides, e.g. w_depth=5 resolutions=64,256")
     args = parser.parse_args()
+    if args.final_lr_end != 1.0 and not args.iterations:
+        parser.error("--final-lr-end needs --iterations (it anneals the last iteration segment)")
     torch.set_num_threads(args.threads)
     scene = load_scene("cabin")
     cam = scene.camera_model()

@@ -383,17 +383,15 @@ class Nerf:
             raise ValueError(f"Nerf.train: lr_end must be in (0, 1], got {lr_end}")
         if not 0.0 < decay_fraction <= 1.0:
             raise ValueError(f"Nerf.train: decay_fraction must be in (0, 1], got {decay_fraction}")
-        decay = int(round(decay_fraction * iterations))
-        if lr_end == 1.0 or decay <= 1:
-            return [self.train_step() for _ in range(iterations)]
-        base = [g["lr"] for g in self.optimizer.param_groups]
+        decay = int(round(decay_fraction * iterations)) if lr_end < 1.0 else 0
         start = iterations - decay
+        base = [g["lr"] for g in self.optimizer.param_groups]
         losses = []
         try:
             for k in range(iterations):
-                factor = lr_end ** (max(0, k - start) / (decay - 1))
-                for g, lr in zip(self.optimizer.param_groups, base):
-                    g["lr"] = lr * factor
+                if decay > 1 and k >= start:
+                    for g, lr in zip(self.optimizer.param_groups, base):
+                        g["lr"] = lr * lr_end ** ((k - start) / (decay - 1))
                 losses.append(self.train_step())
         finally:
             for g, lr in zip(self.optimizer.param_groups, base):
