@@ -74,6 +74,9 @@ class NerfConfig:
     # Planning's view uncertainty skips the colour branch at samples of smaller weight
     # (0: every sample inside the box; see render_variance).
     uncertainty_min_weight: float = 1e-4
+    # Query renders (no gradient) run the colour branch only at samples of larger weight
+    # (0: at every sample); the skipped ones change a pixel by at most S x this.
+    render_min_weight: float = 1e-4
     occupancy_voxel: float = 0.0  # >0: render-time depth search on a density grid of this spacing
     occupancy_samples: int = 192  # grid reads a ray in that search
     background: tuple = (0.8, 0.9, 1.0)
@@ -167,6 +170,11 @@ class TriPlaneField(nn.Module):
         rho[inside] = F.softplus(self.density_head(h)[:, 0])
         return rho, h, inside
 
+    def color_and_variance(self, h: torch.Tensor, d: torch.Tensor):
+        """Colour (N, 3) and colour variance (N,) of points with trunk features h seen along d."""
+        out = self.color_head(F.relu(self.color_hidden(torch.cat([h, d], dim=1))))
+        return torch.sigmoid(out[:, :3]), F.softplus(out[:, 3]) + self.min_variance
+
     def variance(self, h: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
         """The colour variance (N,) of points with trunk features h seen along d."""
         c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)))
@@ -219,21 +227,47 @@ class RenderOut:
     z: torch.Tensor          # (R, S)
 
 
-def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
-                z: torch.Tensor, background: torch.Tensor, weighted: bool = True) -> RenderOut:
-    """Composites the field along rays ``origins + z * dirs`` (dirs with unit z in the
-    camera, so z is the camera's z-depth; metric spacing is dz * |dir|)."""
-    R, S = z.shape
-    norms = dirs.norm(dim=1, keepdim=True)
-    pts = origins[:, None, :] + z[..., None] * dirs[:, None, :]
-    unit = (dirs / norms)[:, None, :].expand(R, S, 3)
-    rgb, var, rho = field(pts.reshape(-1, 3), unit.reshape(-1, 3))
-    rgb, var, rho = rgb.view(R, S, 3), var.view(R, S), rho.view(R, S)
+def _weights(rho: torch.Tensor, z: torch.Tensor, norms: torch.Tensor) -> torch.Tensor:
+    """Compositing weights (R, S) of densities rho (R, S) at z-depths z along rays whose
+    directions have lengths ``norms`` (R, 1)."""
     deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
     alpha = 1.0 - torch.exp(-rho * deltas)
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
                           dim=1)[:, :-1]
-    w = alpha * trans
+    return alpha * trans
+
+
+def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
+                z: torch.Tensor, background: torch.Tensor, weighted: bool = True,
+                min_weight: float = 0.0) -> RenderOut:
+    """Composites the field along rays ``origins + z * dirs`` (dirs with unit z in the
+    camera, so z is the camera's z-depth; metric spacing is dz * |dir|).
+
+    ``min_weight`` > 0 (queries only: without gradients, ``weighted``): the density first,
+    then the colour branch only at samples of weight above it and no feature read outside
+    the field's box; the skipped samples' colour and variance count as zero, which changes
+    a ray's colour by at most S x ``min_weight`` and leaves its depth and opacity exact."""
+    R, S = z.shape
+    norms = dirs.norm(dim=1, keepdim=True)
+    pts = origins[:, None, :] + z[..., None] * dirs[:, None, :]
+    unit = (dirs / norms)[:, None, :].expand(R, S, 3)
+    if min_weight > 0 and weighted and not torch.is_grad_enabled():
+        rho, h, inside = field.density_and_hidden(pts.reshape(-1, 3))
+        w = _weights(rho.view(R, S), z, norms)
+        keep = w.reshape(-1) > min_weight        # implies inside: outside the density is zero
+        rows = torch.cumsum(inside, 0) - 1       # index of each inside point in h
+        rgb_k, var_k = field.color_and_variance(h[rows[keep]], unit.reshape(-1, 3)[keep])
+        wk = w.reshape(-1)[keep]
+        ray = keep.nonzero()[:, 0] // S
+        color = torch.zeros(R, 3, dtype=z.dtype, device=z.device).index_add_(0, ray, wk[:, None] * rgb_k)
+        variance = torch.zeros(R, dtype=z.dtype, device=z.device).index_add_(0, ray, wk * var_k)
+        opacity = w.sum(dim=1)
+        color = color + (1.0 - opacity)[:, None] * background
+        depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
+        return RenderOut(color, depth, variance, opacity, w, z)
+    rgb, var, rho = field(pts.reshape(-1, 3), unit.reshape(-1, 3))
+    rgb, var, rho = rgb.view(R, S, 3), var.view(R, S), rho.view(R, S)
+    w = _weights(rho, z, norms)
     opacity = w.sum(dim=1)
     color = (w[..., None] * rgb).sum(dim=1) + (1.0 - opacity)[:, None] * background
     depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
@@ -256,12 +290,7 @@ def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Ten
     pts = (origins[:, None, :] + z[..., None] * dirs[:, None, :]).reshape(-1, 3)
     unit = (dirs / norms)[:, None, :].expand(R, S, 3).reshape(-1, 3)
     rho, h, inside = field.density_and_hidden(pts)
-    rho = rho.view(R, S)
-    deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
-    alpha = 1.0 - torch.exp(-rho * deltas)
-    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
-                          dim=1)[:, :-1]
-    w = (alpha * trans).reshape(-1)
+    w = _weights(rho.view(R, S), z, norms).reshape(-1)
     keep = w > min_weight                   # implies inside: outside the density is zero
     rows = torch.cumsum(inside, 0) - 1      # index of each inside point in h
     contrib = torch.zeros(R * S, dtype=z.dtype, device=z.device)
@@ -447,7 +476,7 @@ class Nerf:
                     fill = np.asarray(depth_guess(u[a:a + chunk][idx], v[a:a + chunk][idx]), np.float32)
                     gg[need] = torch.from_numpy(fill).to(self.device)
             out = render_rays(self.field, oo, dd, sample_depths(gg, self.cfg, None),
-                              self.background, self.cfg.weighted_uncertainty)
+                              self.background, self.cfg.weighted_uncertainty, self.cfg.render_min_weight)
             rgb.append(out.rgb.cpu())
             depth.append(torch.where(out.opacity > 0.5, out.depth,
                                      torch.full_like(out.depth, float("inf"))).cpu())

@@ -191,6 +191,35 @@ def test_planning_variance_render_matches_the_full_render(box_scene):
     assert not torch.equal(cheap, full.variance)
 
 
+def test_query_render_skipping_light_samples_matches_the_full_render(box_scene):
+    """render_rays with min_weight (the query renders) runs the colour branch only at
+    samples above it: depth, opacity and weights are exact, each ray's colour is off by at
+    most S * min_weight, and at a threshold below every weight it is the full render."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    X = _views(0.5, 2.0, 3, radius=3.5)
+    u, v = nerf.uncertainty_pixels(CAM, 200)
+    from gainfield.nerf import camera_rays
+
+    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*[camera_rays(CAM, x, u, v) for x in X]))
+    z = sample_depths(torch.full((len(o),), 3.0), nerf.cfg, None)
+    with torch.no_grad():
+        full = render_rays(nerf.field, o, d, z, nerf.background, True)
+        cheap = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-3)
+        tiny = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-30)
+    assert (full.weights < 1e-3).any() and (full.weights > 1e-3).any()   # both paths exercised
+    assert torch.equal(cheap.weights, full.weights) and torch.equal(cheap.opacity, full.opacity)
+    assert torch.allclose(cheap.depth, full.depth, rtol=1e-6, atol=1e-6)
+    bound = z.shape[1] * 1e-3
+    err = (cheap.rgb - full.rgb).abs().max()
+    assert 0 < float(err) <= bound, float(err)
+    assert torch.allclose(tiny.rgb, full.rgb, atol=1e-6)
+    assert torch.allclose(tiny.variance, full.variance, rtol=1e-5, atol=1e-7)
+    # with gradients (training) the path is the full one whatever min_weight says
+    train = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-3)
+    assert torch.allclose(train.rgb.detach(), full.rgb, atol=1e-6)
+
+
 def test_query_features_equal_the_training_features(box_scene):
     """Big no-grad batches read each level's three planes in one stacked grid_sample: the
     same features as the per-plane path that training differentiates."""
