@@ -498,8 +498,7 @@ class Nerf:
         if self.cfg.occupancy_voxel > 0:
             cfg = dataclasses.replace(self.cfg, n_coarse=self.cfg.occupancy_samples, n_surface=0)
             z = sample_depths(torch.full_like(guess, float("inf")), cfg, None)
-            pts = o[:, None, :] + z[..., None] * d[:, None, :]
-            rho = self._grid_density(pts.reshape(-1, 3)).view(z.shape)
+            return self._march_grid(o, d, z, guess)
         else:
             cfg = dataclasses.replace(self.cfg, n_coarse=samples, n_surface=0)
             z = sample_depths(torch.full_like(guess, float("inf")), cfg, None)
@@ -512,6 +511,46 @@ class Nerf:
         idx = idx.clamp(max=z.shape[1] - 1)
         own = torch.gather(z, 1, idx)[:, 0]
         return torch.where(opacity[:, -1] > 0.5, own, guess)
+
+    def _march_grid(self, o: torch.Tensor, d: torch.Tensor, z: torch.Tensor, guess: torch.Tensor,
+                    chunk: int = 32) -> torch.Tensor:
+        """:meth:`_own_depth` on the density grid, read ``chunk`` samples at a time: a ray
+        stops being read once its opacity has passed one half, or once its remaining
+        samples lie outside the grid's reach (the box grown by one cell, beyond which the
+        trilinear read is zero). The optical depth accumulates in the same order as one
+        cumulative sum over the whole ray, so the result is the full search's (the tests
+        compare them)."""
+        R, S = z.shape
+        norms = d.norm(dim=1, keepdim=True)
+        deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+        grid = self.density_grid()
+        lo, hi = self.field.lo, self.field.hi
+        cell = (hi - lo) / torch.tensor(grid.shape[:1:-1], dtype=lo.dtype, device=lo.device).sub(1).clamp(min=1)
+        t1 = (lo - cell - o) / d                     # slab crossings (inf / nan where d = 0)
+        t2 = (hi + cell - o) / d
+        far_face = torch.maximum(t1, t2)
+        inside_slab = (o >= lo - cell) & (o <= hi + cell)
+        far_face = torch.where(d == 0, torch.where(inside_slab, torch.full_like(far_face, float("inf")),
+                                                   torch.full_like(far_face, -float("inf"))), far_face)
+        z_exit = far_face.min(dim=1).values          # beyond it every read is zero
+        out = guess.clone()
+        tau = torch.zeros(R, 1, dtype=z.dtype, device=z.device)
+        rays = torch.arange(R, device=z.device)
+        for a in range(0, S, chunk):
+            live = z[rays, a] <= z_exit[rays]
+            rays, tau = rays[live], tau[live]
+            if len(rays) == 0:
+                break
+            zc = z[rays, a:a + chunk]
+            pts = o[rays, None, :] + zc[..., None] * d[rays, None, :]
+            rho = self._grid_density(pts.reshape(-1, 3)).view(zc.shape)
+            tau_c = torch.cumsum(torch.cat([tau, rho * deltas[rays, a:a + chunk]], dim=1), dim=1)[:, 1:]
+            passed = (1.0 - torch.exp(-tau_c)) >= 0.5
+            hit = passed.any(dim=1)
+            first = passed.to(torch.uint8).argmax(dim=1)
+            out[rays[hit]] = zc[hit, first[hit]]
+            rays, tau = rays[~hit], tau_c[~hit, -1:]
+        return out
 
     def _grid_density(self, x: torch.Tensor) -> torch.Tensor:
         """Trilinear reads of the density grid (0 outside the field's box)."""

@@ -302,6 +302,39 @@ def test_render_depth_search_on_the_density_grid_finds_a_known_slab(axis):
     assert torch.all(miss == 7.0), "no surface: the guess stands"
 
 
+def test_grid_depth_search_that_stops_early_is_the_full_search(box_scene):
+    """The density-grid search reads a ray in chunks and stops at the first opacity of
+    one half or where the ray leaves the grid's reach; on a trained field and rays that hit
+    the cube, miss it, start outside the box and leave it, it returns what one cumulative
+    sum over every sample returns."""
+    import dataclasses
+
+    from gainfield.nerf import camera_rays
+
+    torch.set_num_threads(1)
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), occupancy_voxel=0.05, far=6.0)
+    nerf.train(40)
+    u, v = np.meshgrid(np.arange(0, 40, 2.0), np.arange(0, 40, 2.0))
+    rays = [camera_rays(CAM, X, u.ravel(), v.ravel()) for X in _views(0.3, 2.0, 3, radius=2.2)]
+    outside = view_pose(np.array([2.0, 0.0, 0.5]), *look_at([2.0, 0.0, 0.5], [6.0, 1.0, 0.5]))
+    rays.append(camera_rays(CAM, outside, u.ravel(), v.ravel()))      # from outside the box, away
+    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*rays))
+    guess = torch.full((len(o),), 1.234)
+    cfg = dataclasses.replace(nerf.cfg, n_coarse=nerf.cfg.occupancy_samples, n_surface=0)
+    z = sample_depths(torch.full_like(guess, float("inf")), cfg, None)
+    with torch.no_grad():
+        rho = nerf._grid_density((o[:, None, :] + z[..., None] * d[:, None, :]).reshape(-1, 3)).view(z.shape)
+        deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * d.norm(dim=1, keepdim=True)
+        opacity = 1.0 - torch.exp(-torch.cumsum(rho * deltas, dim=1))
+        idx = torch.searchsorted(opacity.contiguous(), torch.full_like(opacity[:, :1], 0.5)).clamp(max=z.shape[1] - 1)
+        full = torch.where(opacity[:, -1] > 0.5, torch.gather(z, 1, idx)[:, 0], guess)
+        early = nerf._own_depth(o, d, guess)
+    hits = opacity[:, -1] > 0.5
+    assert 0.1 < float(hits.float().mean()) < 0.9, "both hits and misses exercised"
+    assert torch.equal(early, full)
+    assert torch.all(early[-len(u.ravel()):] == 1.234), "rays leaving the box keep the guess"
+
+
 def test_density_grid_is_rebuilt_when_the_model_changes(box_scene):
     nerf, _ = _nerf_with(box_scene, _views(0.0, 0.5, 2), occupancy_voxel=0.1)
     g0 = nerf.density_grid().clone()
