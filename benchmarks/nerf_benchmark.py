@@ -112,6 +112,11 @@ def main():
         sem = np.std(ps, ddof=1) / math.sqrt(len(ps)) if len(ps) > 1 else float("nan")
         print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {sem:6.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}")
     t = time.perf_counter()
+    for X, g in zip(views[:4], guesses):
+        nerf.render(cam, X, depth_guess=g)
+    per_view = (time.perf_counter() - t) / min(4, len(views))
+    print(f"full render of a {cam.width} x {cam.height} view (the evaluation's): {per_view:.2f} s")
+    t = time.perf_counter()
     for X in views[:5]:
         nerf.view_uncertainty(cam, [X])
     one = 1000 * (time.perf_counter() - t) / 5
