@@ -165,18 +165,24 @@ def test_batched_uncertainty_equals_one_view_at_a_time(box_scene):
     assert np.all(unweighted.view_uncertainty(CAM, poses) > together)
 
 
+def _trained_query_rays(box_scene):
+    """A NeRF trained briefly on four views, and the uncertainty pixels' rays of three
+    other views with their query samples around a 3 m guess: (nerf, origins, dirs, z)."""
+    from gainfield.nerf import camera_rays
+
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    u, v = nerf.uncertainty_pixels(CAM, 200)
+    rays = [camera_rays(CAM, x, u, v) for x in _views(0.5, 2.0, 3, radius=3.5)]
+    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*rays))
+    return nerf, o, d, sample_depths(torch.full((len(o),), 3.0), nerf.cfg, None)
+
+
 def test_planning_variance_render_matches_the_full_render(box_scene):
     """render_variance (the planner's view uncertainty) skips the colour branch where the
     weight is below min_weight and reads no feature outside the box: at 0 it is the full
     render's weighted variance; at 1e-3 each ray is off by at most S * 1e-3 * max sigma^2."""
-    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
-    nerf.train(60)
-    X = _views(0.5, 2.0, 3, radius=3.5)
-    u, v = nerf.uncertainty_pixels(CAM, 200)
-    from gainfield.nerf import camera_rays
-
-    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*[camera_rays(CAM, x, u, v) for x in X]))
-    z = sample_depths(torch.full((len(o),), 3.0), nerf.cfg, None)
+    nerf, o, d, z = _trained_query_rays(box_scene)
     with torch.no_grad():
         full = render_rays(nerf.field, o, d, z, nerf.background, True)
         exact = render_variance(nerf.field, o, d, z, 0.0)
@@ -195,14 +201,7 @@ def test_query_render_skipping_light_samples_matches_the_full_render(box_scene):
     """render_rays with min_weight (the query renders) runs the colour branch only at
     samples above it: depth, opacity and weights are exact, each ray's colour is off by at
     most S * min_weight, and at a threshold below every weight it is the full render."""
-    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
-    nerf.train(60)
-    X = _views(0.5, 2.0, 3, radius=3.5)
-    u, v = nerf.uncertainty_pixels(CAM, 200)
-    from gainfield.nerf import camera_rays
-
-    o, d = (torch.from_numpy(np.concatenate(a)) for a in zip(*[camera_rays(CAM, x, u, v) for x in X]))
-    z = sample_depths(torch.full((len(o),), 3.0), nerf.cfg, None)
+    nerf, o, d, z = _trained_query_rays(box_scene)
     with torch.no_grad():
         full = render_rays(nerf.field, o, d, z, nerf.background, True)
         cheap = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-3)
