@@ -227,11 +227,16 @@ class RenderOut:
     z: torch.Tensor          # (R, S)
 
 
+def _deltas(z: torch.Tensor, norms: torch.Tensor) -> torch.Tensor:
+    """Metric lengths (R, S) of the intervals that z-depths z (R, S) start, along rays whose
+    directions have lengths ``norms`` (R, 1); the last interval is 1 mm."""
+    return torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+
+
 def _weights(rho: torch.Tensor, z: torch.Tensor, norms: torch.Tensor) -> torch.Tensor:
     """Compositing weights (R, S) of densities rho (R, S) at z-depths z along rays whose
     directions have lengths ``norms`` (R, 1)."""
-    deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
-    alpha = 1.0 - torch.exp(-rho * deltas)
+    alpha = 1.0 - torch.exp(-rho * _deltas(z, norms))
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
                           dim=1)[:, :-1]
     return alpha * trans
@@ -252,30 +257,35 @@ def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
     pts = origins[:, None, :] + z[..., None] * dirs[:, None, :]
     unit = (dirs / norms)[:, None, :].expand(R, S, 3)
     if min_weight > 0 and weighted and not torch.is_grad_enabled():
-        rho, h, inside = field.density_and_hidden(pts.reshape(-1, 3))
-        w = _weights(rho.view(R, S), z, norms)
-        keep = w.reshape(-1) > min_weight        # implies inside: outside the density is zero
-        rows = torch.cumsum(inside, 0) - 1       # index of each inside point in h
-        rgb_k, var_k = field.color_and_variance(h[rows[keep]], unit.reshape(-1, 3)[keep])
+        w, keep, h, d = _weighted_samples(field, pts.reshape(-1, 3), unit.reshape(-1, 3), z, norms, min_weight)
+        rgb, var = field.color_and_variance(h, d)
         wk = w.reshape(-1)[keep]
         ray = keep.nonzero()[:, 0] // S
-        color = torch.zeros(R, 3, dtype=z.dtype, device=z.device).index_add_(0, ray, wk[:, None] * rgb_k)
-        variance = torch.zeros(R, dtype=z.dtype, device=z.device).index_add_(0, ray, wk * var_k)
-        opacity = w.sum(dim=1)
-        color = color + (1.0 - opacity)[:, None] * background
-        depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
-        return RenderOut(color, depth, variance, opacity, w, z)
-    rgb, var, rho = field(pts.reshape(-1, 3), unit.reshape(-1, 3))
-    rgb, var, rho = rgb.view(R, S, 3), var.view(R, S), rho.view(R, S)
-    w = _weights(rho, z, norms)
-    opacity = w.sum(dim=1)
-    color = (w[..., None] * rgb).sum(dim=1) + (1.0 - opacity)[:, None] * background
-    depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
-    if weighted:
-        variance = (w * var).sum(dim=1)
+        color = torch.zeros(R, 3, dtype=z.dtype, device=z.device).index_add_(0, ray, wk[:, None] * rgb)
+        variance = torch.zeros(R, dtype=z.dtype, device=z.device).index_add_(0, ray, wk * var)
     else:
-        variance = var.sum(dim=1)
+        rgb, var, rho = field(pts.reshape(-1, 3), unit.reshape(-1, 3))
+        rgb, var, rho = rgb.view(R, S, 3), var.view(R, S), rho.view(R, S)
+        w = _weights(rho, z, norms)
+        color = (w[..., None] * rgb).sum(dim=1)
+        variance = (w * var).sum(dim=1) if weighted else var.sum(dim=1)
+    opacity = w.sum(dim=1)
+    color = color + (1.0 - opacity)[:, None] * background
+    depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
     return RenderOut(color, depth, variance, opacity, w, z)
+
+
+def _weighted_samples(field: TriPlaneField, pts: torch.Tensor, unit: torch.Tensor, z: torch.Tensor,
+                      norms: torch.Tensor, min_weight: float):
+    """The density at every sample, then what the colour branch needs at the samples of
+    weight above ``min_weight`` only: (weights (R, S), that mask (R * S,), their trunk
+    features, their unit directions). No feature is read outside the field's box."""
+    R, S = z.shape
+    rho, h, inside = field.density_and_hidden(pts)
+    w = _weights(rho.view(R, S), z, norms)
+    keep = w.reshape(-1) > min_weight        # implies inside: outside the density is zero
+    rows = torch.cumsum(inside, 0) - 1       # index of each inside point in h
+    return w, keep, h[rows[keep]], unit[keep]
 
 
 def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
@@ -289,12 +299,9 @@ def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Ten
     norms = dirs.norm(dim=1, keepdim=True)
     pts = (origins[:, None, :] + z[..., None] * dirs[:, None, :]).reshape(-1, 3)
     unit = (dirs / norms)[:, None, :].expand(R, S, 3).reshape(-1, 3)
-    rho, h, inside = field.density_and_hidden(pts)
-    w = _weights(rho.view(R, S), z, norms).reshape(-1)
-    keep = w > min_weight                   # implies inside: outside the density is zero
-    rows = torch.cumsum(inside, 0) - 1      # index of each inside point in h
+    w, keep, h, d = _weighted_samples(field, pts, unit, z, norms, min_weight)
     contrib = torch.zeros(R * S, dtype=z.dtype, device=z.device)
-    contrib[keep] = w[keep] * field.variance(h[rows[keep]], unit[keep])
+    contrib[keep] = w.reshape(-1)[keep] * field.variance(h, d)
     return contrib.view(R, S).sum(dim=1)
 
 
@@ -504,9 +511,7 @@ class Nerf:
             z = sample_depths(torch.full_like(guess, float("inf")), cfg, None)
             pts = o[:, None, :] + z[..., None] * d[:, None, :]
             rho = self.field.density(pts.reshape(-1, 3)).view(z.shape)
-        norms = d.norm(dim=1, keepdim=True)
-        deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
-        opacity = 1.0 - torch.exp(-torch.cumsum(rho * deltas, dim=1))
+        opacity = 1.0 - torch.exp(-torch.cumsum(rho * _deltas(z, d.norm(dim=1, keepdim=True)), dim=1))
         idx = torch.searchsorted(opacity.contiguous(), torch.full_like(opacity[:, :1], 0.5))
         idx = idx.clamp(max=z.shape[1] - 1)
         own = torch.gather(z, 1, idx)[:, 0]
@@ -521,8 +526,7 @@ class Nerf:
         cumulative sum over the whole ray, so the result is the full search's (the tests
         compare them)."""
         R, S = z.shape
-        norms = d.norm(dim=1, keepdim=True)
-        deltas = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], 1e-3)], dim=1) * norms
+        deltas = _deltas(z, d.norm(dim=1, keepdim=True))
         grid = self.density_grid()
         lo, hi = self.field.lo, self.field.hi
         cell = (hi - lo) / torch.tensor(grid.shape[:1:-1], dtype=lo.dtype, device=lo.device).sub(1).clamp(min=1)
