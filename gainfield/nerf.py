@@ -518,13 +518,15 @@ class Nerf:
         return torch.where(opacity[:, -1] > 0.5, own, guess)
 
     def _march_grid(self, o: torch.Tensor, d: torch.Tensor, z: torch.Tensor, guess: torch.Tensor,
-                    chunk: int = 32) -> torch.Tensor:
+                    chunk: int = 32, compiled: bool | None = None) -> torch.Tensor:
         """:meth:`_own_depth` on the density grid, read ``chunk`` samples at a time: a ray
         stops being read once its opacity has passed one half, or once its remaining
         samples lie outside the grid's reach (the box grown by one cell, beyond which the
         trilinear read is zero). The optical depth accumulates in the same order as one
         cumulative sum over the whole ray, so the result is the full search's (the tests
-        compare them)."""
+        compare them). On the CPU (``compiled`` None or True) one compiled loop walks the
+        rays (:mod:`gainfield.grid_march`, ~2x faster; the same result, which the tests
+        check); elsewhere, or with ``compiled=False``, torch reads the chunks."""
         R, S = z.shape
         deltas = _deltas(z, d.norm(dim=1, keepdim=True))
         grid = self.density_grid()
@@ -537,6 +539,15 @@ class Nerf:
         far_face = torch.where(d == 0, torch.where(inside_slab, torch.full_like(far_face, float("inf")),
                                                    torch.full_like(far_face, -float("inf"))), far_face)
         z_exit = far_face.min(dim=1).values          # beyond it every read is zero
+        if compiled or (compiled is None and grid.device.type == "cpu"):
+            from gainfield import grid_march
+
+            def f32(t):
+                return np.ascontiguousarray(t.detach().cpu().numpy(), np.float32)
+
+            return torch.from_numpy(grid_march.march(
+                f32(grid[0, 0]), f32(lo), f32(hi), f32(o), f32(d), f32(z), f32(deltas), f32(z_exit),
+                f32(guess), chunk, grid_march.opacity_half_threshold())).to(guess.device)
         out = guess.clone()
         tau = torch.zeros(R, 1, dtype=z.dtype, device=z.device)
         rays = torch.arange(R, device=z.device)

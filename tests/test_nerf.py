@@ -305,7 +305,7 @@ def test_grid_depth_search_that_stops_early_is_the_full_search(box_scene):
     """The density-grid search reads a ray in chunks and stops at the first opacity of
     one half or where the ray leaves the grid's reach; on a trained field and rays that hit
     the cube, miss it, start outside the box and leave it, it returns what one cumulative
-    sum over every sample returns."""
+    sum over every sample returns, in torch and in the compiled loop (the CPU's default)."""
     import dataclasses
 
     from gainfield.nerf import camera_rays
@@ -328,9 +328,12 @@ def test_grid_depth_search_that_stops_early_is_the_full_search(box_scene):
         idx = torch.searchsorted(opacity.contiguous(), torch.full_like(opacity[:, :1], 0.5)).clamp(max=z.shape[1] - 1)
         full = torch.where(opacity[:, -1] > 0.5, torch.gather(z, 1, idx)[:, 0], guess)
         early = nerf._own_depth(o, d, guess)
+        in_torch = nerf._march_grid(o, d, z, guess, compiled=False)
+        compiled = nerf._march_grid(o, d, z, guess, compiled=True)
     hits = opacity[:, -1] > 0.5
     assert 0.1 < float(hits.float().mean()) < 0.9, "both hits and misses exercised"
     assert torch.equal(early, full)
+    assert torch.equal(in_torch, full) and torch.equal(compiled, full)
     assert torch.all(early[-len(u.ravel()):] == 1.234), "rays leaving the box keep the guess"
 
 

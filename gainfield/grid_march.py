@@ -1,0 +1,122 @@
+"""The NeRF's render-time depth search on its density grid as one compiled loop (numba).
+
+:meth:`gainfield.nerf.Nerf._march_grid` read the grid with ``torch.grid_sample`` 32 samples a
+ray at a time, with the temporaries of every chunk (points, reads, cumulative sums): about a
+third of a query render's time on 2 cores.  This loop walks each ray once, reads the grid
+trilinearly at each sample and stops at the first sample where the opacity passes one half,
+or where the ray has left the grid's reach.  It computes what the torch version computes,
+in the same order and precision: the points ``o + z d`` and their normalised coordinates in
+float32, the trilinear read as ``grid_sample`` (align_corners, zero padding) forms it corner
+by corner, the optical depth summed in double and rounded to float32 at each sample as
+torch's CPU cumulative sum does, and the test ``1 - exp(-tau) >= 1/2`` in float32; the tests
+compare the two.  Each ray is independent, so the result does not depend on how the rays
+are split among threads.  Compiled on first use and cached next to this file.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numba
+import numpy as np
+
+# OpenMP before TBB: an older TBB on the path (as some wheels bring) is refused with a
+# warning on every first use; OpenMP is there wherever torch is.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+_ONE = np.float32(1.0)
+_TWO = np.float32(2.0)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _in(i, n):
+    return 0 <= i < n
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _read(grid, x, y, z, lo, span, size):
+    """The trilinear read of grid (Nz, Ny, Nx) at the world point (x, y, z), as
+    ``F.grid_sample(grid, 2 (p - lo) / span - 1, align_corners=True, padding_mode='zeros')``."""
+    nz, ny, nx = grid.shape
+    ix = ((_TWO * (x - lo[0]) / span[0] - _ONE) + _ONE) / _TWO * size[0]
+    iy = ((_TWO * (y - lo[1]) / span[1] - _ONE) + _ONE) / _TWO * size[1]
+    iz = ((_TWO * (z - lo[2]) / span[2] - _ONE) + _ONE) / _TWO * size[2]
+    fx, fy, fz = math.floor(ix), math.floor(iy), math.floor(iz)
+    x0, y0, z0 = int(fx), int(fy), int(fz)
+    x1, y1, z1 = x0 + 1, y0 + 1, z0 + 1
+    ax1, ay1, az1 = np.float32(x1), np.float32(y1), np.float32(z1)
+    ax0, ay0, az0 = np.float32(x0), np.float32(y0), np.float32(z0)
+    tnw = (ax1 - ix) * (ay1 - iy) * (az1 - iz)
+    tne = (ix - ax0) * (ay1 - iy) * (az1 - iz)
+    tsw = (ax1 - ix) * (iy - ay0) * (az1 - iz)
+    tse = (ix - ax0) * (iy - ay0) * (az1 - iz)
+    bnw = (ax1 - ix) * (ay1 - iy) * (iz - az0)
+    bne = (ix - ax0) * (ay1 - iy) * (iz - az0)
+    bsw = (ax1 - ix) * (iy - ay0) * (iz - az0)
+    bse = (ix - ax0) * (iy - ay0) * (iz - az0)
+    out = np.float32(0.0)
+    if _in(z0, nz) and _in(y0, ny) and _in(x0, nx):
+        out += grid[z0, y0, x0] * tnw
+    if _in(z0, nz) and _in(y0, ny) and _in(x1, nx):
+        out += grid[z0, y0, x1] * tne
+    if _in(z0, nz) and _in(y1, ny) and _in(x0, nx):
+        out += grid[z0, y1, x0] * tsw
+    if _in(z0, nz) and _in(y1, ny) and _in(x1, nx):
+        out += grid[z0, y1, x1] * tse
+    if _in(z1, nz) and _in(y0, ny) and _in(x0, nx):
+        out += grid[z1, y0, x0] * bnw
+    if _in(z1, nz) and _in(y0, ny) and _in(x1, nx):
+        out += grid[z1, y0, x1] * bne
+    if _in(z1, nz) and _in(y1, ny) and _in(x0, nx):
+        out += grid[z1, y1, x0] * bsw
+    if _in(z1, nz) and _in(y1, ny) and _in(x1, nx):
+        out += grid[z1, y1, x1] * bse
+    return out
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def march(grid, lo, hi, o, d, z, deltas, z_exit, guess, chunk, tau_half):
+    """Per ray r: the first z[r, k] where 1 - exp(-sum_{j<=k} rho_j deltas[r, j]) >= 1/2,
+    rho_j the grid's density at o[r] + z[r, j] d[r], tested as float32(tau) >= ``tau_half``
+    (:func:`opacity_half_threshold`); guess[r] where there is none. A ray
+    is not read past z_exit[r] (beyond it every read is zero). The optical depth is summed
+    as the torch version sums it: in double within each ``chunk`` of samples, carried in
+    float32 from one chunk to the next. float32 arrays; grid (Nz, Ny, Nx) spans the box
+    [lo, hi] node to node."""
+    R, S = z.shape
+    nz, ny, nx = grid.shape
+    span = (hi - lo).astype(np.float32)
+    size = np.array([nx - 1, ny - 1, nz - 1], np.float32)
+    out = guess.copy()
+    for r in numba.prange(R):
+        ox, oy, oz = o[r, 0], o[r, 1], o[r, 2]
+        dx, dy, dz = d[r, 0], d[r, 1], d[r, 2]
+        acc = 0.0
+        for k in range(S):
+            zk = z[r, k]
+            if zk > z_exit[r]:
+                break
+            if k % chunk == 0:
+                acc = np.float64(np.float32(acc))
+            rho = _read(grid, ox + zk * dx, oy + zk * dy, oz + zk * dz, lo, span, size)
+            acc += np.float64(rho * deltas[r, k])
+            if np.float32(acc) >= tau_half:
+                out[r] = zk
+                break
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def opacity_half_threshold() -> np.float32:
+    """The least float32 optical depth tau for which torch computes 1 - exp(-tau) >= 1/2
+    (near ln 2; the test is monotone in tau), so that the loop decides as torch does
+    without an exp a sample."""
+    import torch
+
+    t = torch.tensor(math.log(2.0), dtype=torch.float32)
+    cands = torch.from_numpy((t.numpy().view(np.int32) + np.arange(-64, 65, dtype=np.int32)).view(np.float32))
+    ok = (1.0 - torch.exp(-cands)) >= 0.5
+    if not ok.any() or ok.all() or not bool((ok[1:] >= ok[:-1]).all()):
+        raise RuntimeError("grid_march: 1 - exp(-tau) >= 1/2 is not a threshold near ln 2 in float32")
+    return np.float32(cands[int(ok.to(torch.uint8).argmax())])
