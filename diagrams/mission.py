@@ -64,6 +64,9 @@ class Mission:
     view_budget: int
     per_step: list = dataclasses.field(default_factory=list)
     evaluations: dict = dataclasses.field(default_factory=dict)
+    # The NeRF's last mesh and its surface figures (gainfield.evaluation.evaluate_nerf's memo):
+    # the per-step point after the final training and the final evaluation share them.
+    mesh_memo: dict = dataclasses.field(default_factory=dict)
 
 
 def build_mission(s: Scenario, meshcat=None) -> Mission:
@@ -317,7 +320,7 @@ def _step_evaluation(m: Mission, step: int) -> dict:
         rec, _ = evaluate_fine_tsdf(ev, m.stack.log.keyframes)
     else:
         rec, _ = evaluate_nerf(ev, m.trainer.nerf, m.mapper.volume, m.stack.log.keyframes,
-                               m.scenario.evaluation.mesh_method, _mesh_resolution(m))
+                               m.scenario.evaluation.mesh_method, _mesh_resolution(m), memo=m.mesh_memo)
     return {"step": step, "views": len(m.stack.log),
             "nerf_iterations": m.trainer.nerf.iteration if m.trainer is not None else 0,
             "psnr": rec["psnr"], "psnr_sem": rec["psnr_sem"], "ssim": rec["ssim"],
@@ -336,7 +339,7 @@ def _evaluate(m: Mission, out: Path) -> dict:
                                    m.mapper.volume, m.stack.log.keyframes,
                                    s.evaluation.mesh_method, _mesh_resolution(m), out=out,
                                    images_saved=s.evaluation.images_saved,
-                                   subset_ids=subset, fine_tsdf=s.evaluation.fine_tsdf)
+                                   subset_ids=subset, fine_tsdf=s.evaluation.fine_tsdf, memo=m.mesh_memo)
 
 
 def _flight_record(out: Path, m: Mission, status: str, error, sim_time: float,

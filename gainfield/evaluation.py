@@ -265,9 +265,14 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
 
 def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "fused_depth",
                   mesh_resolution: float = 0.02, out: Path | None = None,
-                  images_saved: int = 0) -> tuple[dict, object]:
+                  images_saved: int = 0, memo: dict | None = None) -> tuple[dict, object]:
     """Images and surface of the online NeRF (query-time depth guesses from the coarse
-    TSDF where its own depth search fails, as the planner sees it); (record, mesh)."""
+    TSDF where its own depth search fails, as the planner sees it); (record, mesh).
+
+    ``memo`` (a dict the caller keeps): the mesh and its surface figures are kept there and
+    reused by the next call for the same model version, keyframes, map, mesh settings and
+    surface samples (the mission's last per-step point and its final evaluation score the
+    same mesh: it is extracted and scored once)."""
     import time
 
     cam = ev.camera
@@ -282,11 +287,20 @@ def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "f
     images = ev.images(render, save_dir=(out / "heldout") if out else None, images_saved=images_saved)
     images_s = time.perf_counter() - t
     t = time.perf_counter()
-    mesh = nerf_mesh(nerf, ev.scene, volume, keyframes, mesh_method, mesh_resolution)
+    key = (nerf.version, len(keyframes), getattr(volume, "version", None), mesh_method, mesh_resolution)
+    reused = memo is not None and memo.get("key") == key and memo.get("surface_evaluator") is ev.surface
+    if reused:
+        mesh, surface = memo["mesh"], memo["surface"]
+    else:
+        mesh = nerf_mesh(nerf, ev.scene, volume, keyframes, mesh_method, mesh_resolution)
+        surface = ev.mesh(mesh)
+        if memo is not None:
+            memo.clear()
+            memo.update(key=key, surface_evaluator=ev.surface, mesh=mesh, surface=surface)
     mesh_s = time.perf_counter() - t
-    surface = ev.mesh(mesh)
     record = {**flat(images, surface), "images": images, "surface": surface,
-              "mesh_method": mesh_method, "wall_images_s": images_s, "wall_mesh_s": mesh_s}
+              "mesh_method": mesh_method, "wall_images_s": images_s, "wall_mesh_s": mesh_s,
+              "mesh_reused": reused}
     if mesh_method == "density":
         record["mesh_resolution_m"] = mesh_resolution
     elif keyframes:
@@ -340,7 +354,8 @@ def evaluate_fine_tsdf(ev: Evaluation, keyframes, voxel: float | None = None, ou
 
 def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "fused_depth",
                             mesh_resolution: float = 0.02, out: Path | None = None,
-                            images_saved: int = 0, subset_ids=(), fine_tsdf: bool = True) -> dict:
+                            images_saved: int = 0, subset_ids=(), fine_tsdf: bool = True,
+                            memo: dict | None = None) -> dict:
     """The final evaluation of a mission's reconstruction: the NeRF at the test views and
     its surface (``out/mesh.ply``), the ceiling, the seen fraction of ``keyframes`` and the
     fine-TSDF reference of the same keyframes (``out/fine_tsdf_mesh.ply``), with the wall
@@ -355,7 +370,7 @@ def evaluate_reconstruction(ev: Evaluation, nerf, volume, keyframes, mesh_method
         fine_tsdf = False   # it is the reconstruction, not a reference beside it
     else:
         record, mesh = evaluate_nerf(ev, nerf, volume, keyframes, mesh_method, mesh_resolution, out=out,
-                                     images_saved=images_saved)
+                                     images_saved=images_saved, memo=memo)
         record["reconstruction"] = "nerf"
     if out is not None and len(mesh.faces):
         mesh.export(out / "mesh.ply")

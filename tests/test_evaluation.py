@@ -253,6 +253,47 @@ def test_nerf_mesh_by_fused_rendered_depth_follows_what_the_model_renders(cabin)
         nerf_mesh(TruthModel(), cabin, None, kfs, method="marching")
 
 
+def test_the_mesh_of_one_model_is_extracted_and_scored_once_for_two_evaluations(cabin):
+    """The mission's last per-step point and its final evaluation score the same model:
+    with a memo, the second call reuses the first's mesh and surface figures (no render at
+    a keyframe); a new model version, keyframe or mesh setting is extracted again."""
+    from gainfield.camera import look_at, view_pose
+    from gainfield.evaluation import Evaluation, evaluate_nerf
+    from gainfield.rendering import GroundTruthRenderer
+
+    class TruthModel:
+        version, renders = 7, 0
+
+        def render(self, camera, X, depth_guess=None):
+            self.renders += 1
+            rgb, depth = GroundTruthRenderer(cabin, camera).render(X)
+            return {"rgb": rgb, "depth": depth}
+
+    cam = cabin.camera_model().scaled(0.2)
+    c = np.array(cabin.config.scene_center)
+    kfs = []
+    for k in range(3):
+        p = c + np.array([4.0 * math.cos(2.1 * k), 4.0 * math.sin(2.1 * k), 1.2])
+        kfs.append(Keyframe(np.zeros((cam.height, cam.width, 3), np.uint8),
+                            np.ones((cam.height, cam.width), np.float32), view_pose(p, *look_at(p, c)), cam.K))
+    ev = Evaluation.__new__(Evaluation)  # no test views: the surface side only
+    ev.scene, ev.camera, ev.pixels = cabin, cam, None
+    ev.view_ids, ev.views, ev.truth = [], [], []
+    ev.surface = SurfaceEvaluator(cabin, count=20_000, seed=0)
+    model, memo = TruthModel(), {}
+    first, mesh1 = evaluate_nerf(ev, model, None, kfs, memo=memo)
+    assert model.renders == 3 and not first["mesh_reused"]
+    second, mesh2 = evaluate_nerf(ev, model, None, kfs, memo=memo)
+    assert model.renders == 3 and second["mesh_reused"] and mesh2 is mesh1
+    assert second["surface"] == first["surface"] and second["surface"]["triangles"] > 1000
+    plain, _ = evaluate_nerf(ev, model, None, kfs)            # no memo: extracted again
+    assert model.renders == 6 and plain["surface"] == first["surface"]
+    model.version = 8                                         # the model trained on
+    assert not evaluate_nerf(ev, model, None, kfs, memo=memo)[0]["mesh_reused"] and model.renders == 9
+    assert not evaluate_nerf(ev, model, None, kfs[:2], memo=memo)[0]["mesh_reused"]
+    assert not evaluate_nerf(ev, model, None, kfs[:2], mesh_resolution=0.03, memo=memo)[0]["mesh_reused"]
+
+
 def test_a_near_empty_mesh_is_an_evaluation_error_not_a_number():
     """A mesh with 2% of the ground truth's area in the box (a failed extraction, as the
     childroom's density iso-surface once was: 0.02 m^2) gets no Accuracy / Completion /
