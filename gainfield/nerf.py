@@ -166,18 +166,21 @@ class TriPlaneField(nn.Module):
         xn = self.normalise(x)
         inside = (xn.abs() <= 1.0).all(dim=1)
         rho = torch.zeros(len(x), dtype=x.dtype, device=x.device)
-        h = F.relu(self.trunk(self.features(xn[inside])))
+        # In place without autograd: the linear layer's fresh output, one (M, hidden) pass
+        # and allocation less (queries' largest temporaries).
+        h = F.relu(self.trunk(self.features(xn[inside])), inplace=not torch.is_grad_enabled())
         rho[inside] = F.softplus(self.density_head(h)[:, 0])
         return rho, h, inside
 
     def color_and_variance(self, h: torch.Tensor, d: torch.Tensor):
         """Colour (N, 3) and colour variance (N,) of points with trunk features h seen along d."""
-        out = self.color_head(F.relu(self.color_hidden(torch.cat([h, d], dim=1))))
+        out = self.color_head(F.relu(self.color_hidden(torch.cat([h, d], dim=1)),
+                                     inplace=not torch.is_grad_enabled()))
         return torch.sigmoid(out[:, :3]), F.softplus(out[:, 3]) + self.min_variance
 
     def variance(self, h: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
         """The colour variance (N,) of points with trunk features h seen along d."""
-        c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)))
+        c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)), inplace=not torch.is_grad_enabled())
         return F.softplus(c @ self.color_head.weight[3] + self.color_head.bias[3]) + self.min_variance
 
 
