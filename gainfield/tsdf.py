@@ -35,6 +35,7 @@ voxel: the surface and the truncation band behind it), EMPTY (observed, not occu
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy import ndimage
@@ -164,9 +165,11 @@ class TsdfVolume:
 
     def mark_free(self, center, radius: float) -> None:
         """Marks the voxels within ``radius`` of ``center`` observed (free space: the
-        camera was there), except those with surface evidence.  The camera sees forward
-        only; without this the space around and behind it would stay unobserved, and a
-        planner that treats unobserved space as blocked could not leave its own position."""
+        vehicle's body is there), except those with surface evidence.  The camera sees
+        forward only; without this the voxel the vehicle is in would stay unobserved, and a
+        planner that treats unobserved space as blocked could not leave its own position.
+        The radius must not exceed what is known free (:func:`camera_free_radius`): the
+        space around the body that no frame saw may hold a surface."""
         c = np.asarray(center, float)
         lo, _ = self.index_of((c - radius)[None])
         hi, _ = self.index_of((c + radius)[None])
@@ -440,12 +443,26 @@ def make_volume_factory(scene):
     """A function that returns a fresh, empty coarse TSDF for ``scene`` (a
     gainfield.scene.Scene): the flight volume and evaluation box, padded by a voxel, at
     ``planning.l_res``, with the scene's truncation, depth range and the camera's free
-    radius (inflation + 2 lattice steps)."""
+    radius (:func:`camera_free_radius`)."""
     p = scene.config.planning
     lo, hi = scene.flight_bounds()
     elo, ehi = scene.evaluation_bounds()
     lo = np.minimum(lo, elo) - p.l_res
     hi = np.maximum(hi, ehi) + p.l_res
-    free_radius = p.inflation + 2.0 * p.l_step
+    free_radius = camera_free_radius(scene)
     return lambda: TsdfVolume(lo, hi, p.l_res, p.truncation, p.d_n, p.d_f,
                               camera_free_radius=free_radius)
+
+
+def camera_free_radius(scene) -> float:
+    """The ball around the camera that each frame marks observed free: the vehicle's own
+    body, half its ``vehicle_clearance`` (the mission monitor ends a flight as a collision
+    when a surface comes closer, so while it flies no surface lies there), and at least
+    the half-diagonal of a coarse voxel, so the voxel the vehicle is in is free.
+
+    Only what is known to be free: a ball as large as the inflation plus two lattice
+    steps (0.8 m indoors, 7 m on alexander) marked unseen space free, e.g. the top of a
+    bed 0.5 m under a vehicle whose camera looks ahead; the planner then set goals 5 cm
+    above it and the childroom mission ended in a collision."""
+    return max(0.5 * float(scene.config.vehicle_clearance),
+               0.5 * math.sqrt(3.0) * float(scene.config.planning.l_res))

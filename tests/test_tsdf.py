@@ -343,3 +343,28 @@ def test_the_compiled_ray_march_matches_the_numpy_reference():
         assert np.array_equal(batch.hit_count[i], hit_count), i
         hits += int(np.isfinite(depth).sum())
     assert hits > 100 and (batch.unobserved > 0).any()
+
+
+def test_a_frame_marks_free_only_the_vehicles_body_not_the_unseen_space_around_it():
+    """The childroom mission once flew into a bed: each frame marked a 0.8 m ball around
+    the camera free (inflation + 2 lattice steps), and so the bed's top, 0.5 m under a
+    camera looking ahead, which no frame saw; the planner set a goal 5 cm above it. Now
+    the ball is the vehicle's body (half its clearance), at least its own voxel."""
+    from gainfield.camera import look_at, view_pose
+    from gainfield.rendering import GroundTruthRenderer
+    from gainfield.scene import load_scene
+    from gainfield.tsdf import camera_free_radius, make_volume_factory
+
+    scene = load_scene("childroom")
+    assert camera_free_radius(scene) == pytest.approx(0.125)
+    vol = make_volume_factory(scene)()
+    cam = scene.camera_model().scaled(0.25)
+    p = np.array([-2.45, 1.05, 1.05])                   # 0.55 m above the bed's top (z 0.5)
+    X = view_pose(p, *look_at(p, p + [1.0, 0.0, 0.0]))  # looking ahead, level
+    _, depth = GroundTruthRenderer(scene, cam).render(X)
+    vol.integrate(depth, cam, X)
+    assert scene.distance_to_surface((p - [0.0, 0.0, 0.5])[None])[0] < 0.06
+    assert vol.state_at(p[None])[0] == EMPTY                                # the vehicle's voxel
+    assert vol.state_at((p - [0.0, 0.0, 0.5])[None])[0] == UNOBSERVED      # 5 cm above the bed
+    assert vol.state_at((p - [0.0, 0.0, 0.3])[None])[0] == UNOBSERVED
+    assert vol.state_at((p + [1.0, 0.0, 0.0])[None])[0] == EMPTY           # seen ahead
