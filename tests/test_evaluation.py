@@ -225,62 +225,63 @@ def test_fine_tsdf_of_rendered_views_matches_the_cabin(cabin):
     assert err < 20.0, err
 
 
+class _TruthModel:
+    """A stand-in model that renders a scene's ground truth (and counts its renders)."""
+
+    version = 7
+
+    def __init__(self, scene):
+        self.scene, self.renders = scene, 0
+
+    def render(self, camera, X, depth_guess=None):
+        from gainfield.rendering import GroundTruthRenderer
+
+        self.renders += 1
+        rgb, depth = GroundTruthRenderer(self.scene, camera).render(X)
+        return {"rgb": rgb, "depth": depth}
+
+
+def _ring_keyframes(scene, cam, count=3):
+    """Blank keyframes (only their poses matter) on a ring 4 m around the scene centre."""
+    from gainfield.camera import look_at, view_pose
+
+    c = np.array(scene.config.scene_center)
+    kfs = []
+    for k in range(count):
+        p = c + np.array([4.0 * math.cos(2.1 * k), 4.0 * math.sin(2.1 * k), 1.2])
+        kfs.append(Keyframe(np.zeros((cam.height, cam.width, 3), np.uint8),
+                            np.ones((cam.height, cam.width), np.float32), view_pose(p, *look_at(p, c)), cam.K))
+    return kfs
+
+
 def test_nerf_mesh_by_fused_rendered_depth_follows_what_the_model_renders(cabin):
     """A stand-in model that renders the ground truth: fusing its renders at the keyframe
     poses (half resolution) gives the true surface within a fine voxel or two; a method
     name that does not exist is refused."""
-    from gainfield.camera import look_at, view_pose
     from gainfield.evaluation import nerf_mesh
-    from gainfield.rendering import GroundTruthRenderer
 
-    class TruthModel:
-        def render(self, camera, X, depth_guess=None):
-            rgb, depth = GroundTruthRenderer(cabin, camera).render(X)
-            return {"rgb": rgb, "depth": depth}
-
-    cam = cabin.camera_model().scaled(0.4)
-    c = np.array(cabin.config.scene_center)
-    kfs = []
-    for k in range(3):
-        p = c + np.array([4.0 * math.cos(2.1 * k), 4.0 * math.sin(2.1 * k), 1.2])
-        kfs.append(Keyframe(np.zeros((cam.height, cam.width, 3), np.uint8),
-                            np.ones((cam.height, cam.width), np.float32), view_pose(p, *look_at(p, c)), cam.K))
-    mesh = nerf_mesh(TruthModel(), cabin, volume=None, keyframes=kfs)
+    kfs = _ring_keyframes(cabin, cabin.camera_model().scaled(0.4))
+    mesh = nerf_mesh(_TruthModel(cabin), cabin, volume=None, keyframes=kfs)
     assert len(mesh.faces) > 1000
     d = cabin.distance_to_surface(mesh.sample(5000))
     assert np.median(d) < 0.02
     with pytest.raises(ValueError, match="fused_depth"):
-        nerf_mesh(TruthModel(), cabin, None, kfs, method="marching")
+        nerf_mesh(_TruthModel(cabin), cabin, None, kfs, method="marching")
 
 
 def test_the_mesh_of_one_model_is_extracted_and_scored_once_for_two_evaluations(cabin):
     """The mission's last per-step point and its final evaluation score the same model:
     with a memo, the second call reuses the first's mesh and surface figures (no render at
     a keyframe); a new model version, keyframe or mesh setting is extracted again."""
-    from gainfield.camera import look_at, view_pose
     from gainfield.evaluation import Evaluation, evaluate_nerf
-    from gainfield.rendering import GroundTruthRenderer
-
-    class TruthModel:
-        version, renders = 7, 0
-
-        def render(self, camera, X, depth_guess=None):
-            self.renders += 1
-            rgb, depth = GroundTruthRenderer(cabin, camera).render(X)
-            return {"rgb": rgb, "depth": depth}
 
     cam = cabin.camera_model().scaled(0.2)
-    c = np.array(cabin.config.scene_center)
-    kfs = []
-    for k in range(3):
-        p = c + np.array([4.0 * math.cos(2.1 * k), 4.0 * math.sin(2.1 * k), 1.2])
-        kfs.append(Keyframe(np.zeros((cam.height, cam.width, 3), np.uint8),
-                            np.ones((cam.height, cam.width), np.float32), view_pose(p, *look_at(p, c)), cam.K))
+    kfs = _ring_keyframes(cabin, cam)
     ev = Evaluation.__new__(Evaluation)  # no test views: the surface side only
     ev.scene, ev.camera, ev.pixels = cabin, cam, None
     ev.view_ids, ev.views, ev.truth = [], [], []
     ev.surface = SurfaceEvaluator(cabin, count=20_000, seed=0)
-    model, memo = TruthModel(), {}
+    model, memo = _TruthModel(cabin), {}
     first, mesh1 = evaluate_nerf(ev, model, None, kfs, memo=memo)
     assert model.renders == 3 and not first["mesh_reused"]
     second, mesh2 = evaluate_nerf(ev, model, None, kfs, memo=memo)
