@@ -116,7 +116,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     builder.Connect(planner.GetOutputPort("plan"), stack.GetInputPort("plan"))
 
     monitor = builder.AddSystem(MissionMonitor(scene.clearance,
-                                               collision_radius=0.5 * scene.config.vehicle_clearance,
+                                               collision_radius=scene.collision_radius,
                                                view_budget=budget))
     monitor.set_name("mission_monitor")
     builder.Connect(stack.GetOutputPort("state"), monitor.state_input)

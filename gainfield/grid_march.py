@@ -7,9 +7,10 @@ trilinearly at each sample and stops at the first sample where the opacity passe
 or where the ray has left the grid's reach.  It computes what the torch version computes,
 in the same order and precision: the points ``o + z d`` and their normalised coordinates in
 float32, the trilinear read as ``grid_sample`` (align_corners, zero padding) forms it corner
-by corner, the optical depth summed in double and rounded to float32 at each sample as
-torch's CPU cumulative sum does, and the test ``1 - exp(-tau) >= 1/2`` in float32; the tests
-compare the two.  Each ray is independent, so the result does not depend on how the rays
+by corner, the optical depth summed in double within each chunk and carried in float32 from
+one chunk to the next as torch's CPU cumulative sum over the chunks does, and the test
+``1 - exp(-tau) >= 1/2`` as the float32 threshold on tau at which torch's exp passes it; the
+tests compare the two.  Each ray is independent, so the result does not depend on how the rays
 are split among threads.  Compiled on first use and cached next to this file.
 """
 
@@ -29,49 +30,33 @@ _ONE = np.float32(1.0)
 _TWO = np.float32(2.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _in(i, n):
-    return 0 <= i < n
-
-
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _read(grid, x, y, z, lo, span, size):
     """The trilinear read of grid (Nz, Ny, Nx) at the world point (x, y, z), as
-    ``F.grid_sample(grid, 2 (p - lo) / span - 1, align_corners=True, padding_mode='zeros')``."""
+    ``F.grid_sample(grid, 2 (p - lo) / span - 1, align_corners=True, padding_mode='zeros')``
+    forms it: each corner's weight the product of its x, y and z factors in that order,
+    added corner by corner in z, y, x order, corners outside the grid skipped."""
     nz, ny, nx = grid.shape
     ix = ((_TWO * (x - lo[0]) / span[0] - _ONE) + _ONE) / _TWO * size[0]
     iy = ((_TWO * (y - lo[1]) / span[1] - _ONE) + _ONE) / _TWO * size[1]
     iz = ((_TWO * (z - lo[2]) / span[2] - _ONE) + _ONE) / _TWO * size[2]
-    fx, fy, fz = math.floor(ix), math.floor(iy), math.floor(iz)
-    x0, y0, z0 = int(fx), int(fy), int(fz)
-    x1, y1, z1 = x0 + 1, y0 + 1, z0 + 1
-    ax1, ay1, az1 = np.float32(x1), np.float32(y1), np.float32(z1)
-    ax0, ay0, az0 = np.float32(x0), np.float32(y0), np.float32(z0)
-    tnw = (ax1 - ix) * (ay1 - iy) * (az1 - iz)
-    tne = (ix - ax0) * (ay1 - iy) * (az1 - iz)
-    tsw = (ax1 - ix) * (iy - ay0) * (az1 - iz)
-    tse = (ix - ax0) * (iy - ay0) * (az1 - iz)
-    bnw = (ax1 - ix) * (ay1 - iy) * (iz - az0)
-    bne = (ix - ax0) * (ay1 - iy) * (iz - az0)
-    bsw = (ax1 - ix) * (iy - ay0) * (iz - az0)
-    bse = (ix - ax0) * (iy - ay0) * (iz - az0)
+    x0, y0, z0 = int(math.floor(ix)), int(math.floor(iy)), int(math.floor(iz))
+    wx = (np.float32(x0 + 1) - ix, ix - np.float32(x0))
+    wy = (np.float32(y0 + 1) - iy, iy - np.float32(y0))
+    wz = (np.float32(z0 + 1) - iz, iz - np.float32(z0))
     out = np.float32(0.0)
-    if _in(z0, nz) and _in(y0, ny) and _in(x0, nx):
-        out += grid[z0, y0, x0] * tnw
-    if _in(z0, nz) and _in(y0, ny) and _in(x1, nx):
-        out += grid[z0, y0, x1] * tne
-    if _in(z0, nz) and _in(y1, ny) and _in(x0, nx):
-        out += grid[z0, y1, x0] * tsw
-    if _in(z0, nz) and _in(y1, ny) and _in(x1, nx):
-        out += grid[z0, y1, x1] * tse
-    if _in(z1, nz) and _in(y0, ny) and _in(x0, nx):
-        out += grid[z1, y0, x0] * bnw
-    if _in(z1, nz) and _in(y0, ny) and _in(x1, nx):
-        out += grid[z1, y0, x1] * bne
-    if _in(z1, nz) and _in(y1, ny) and _in(x0, nx):
-        out += grid[z1, y1, x0] * bsw
-    if _in(z1, nz) and _in(y1, ny) and _in(x1, nx):
-        out += grid[z1, y1, x1] * bse
+    for cz in range(2):
+        k = z0 + cz
+        if k < 0 or k >= nz:
+            continue
+        for cy in range(2):
+            j = y0 + cy
+            if j < 0 or j >= ny:
+                continue
+            for cx in range(2):
+                i = x0 + cx
+                if 0 <= i < nx:
+                    out += grid[k, j, i] * (wx[cx] * wy[cy] * wz[cz])
     return out
 
 

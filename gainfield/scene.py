@@ -347,6 +347,12 @@ class Scene:
             self._raycaster = rc
         return self._raycaster
 
+    @property
+    def collision_radius(self) -> float:
+        """The vehicle's body radius: a surface closer than this to its position is a
+        collision (half ``vehicle_clearance``, which the start and load checks keep)."""
+        return 0.5 * float(self.config.vehicle_clearance)
+
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance (N,) from points to the ground truth on an accelerated query
         (Open3D's RaycastingScene: ~1 us a point on 8k triangles, 500x trimesh's), in

@@ -456,7 +456,7 @@ def make_volume_factory(scene):
 
 def camera_free_radius(scene) -> float:
     """The ball around the camera that each frame marks observed free: the vehicle's own
-    body, half its ``vehicle_clearance`` (the mission monitor ends a flight as a collision
+    body, ``scene.collision_radius`` (the mission monitor ends a flight as a collision
     when a surface comes closer, so while it flies no surface lies there), and at least
     the half-diagonal of a coarse voxel, so the voxel the vehicle is in is free.
 
@@ -464,5 +464,4 @@ def camera_free_radius(scene) -> float:
     steps (0.8 m indoors, 7 m on alexander) marked unseen space free, e.g. the top of a
     bed 0.5 m under a vehicle whose camera looks ahead; the planner then set goals 5 cm
     above it and the childroom mission ended in a collision."""
-    return max(0.5 * float(scene.config.vehicle_clearance),
-               0.5 * math.sqrt(3.0) * float(scene.config.planning.l_res))
+    return max(scene.collision_radius, 0.5 * math.sqrt(3.0) * float(scene.config.planning.l_res))
