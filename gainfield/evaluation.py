@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gainfield.metrics import SurfaceEvaluator, depth_l1, psnr, ssim
+from gainfield.metrics import SurfaceEvaluator, depth_l1, mesh_area, psnr, ssim
 
 TEST_SPLIT = "test"
 
@@ -191,7 +191,7 @@ class Evaluation:
         n = int(len(getattr(mesh, "faces", [])))
         sample = self.surface.sample(mesh)
         d = self.surface.score_sample(sample).as_dict()
-        d.update({"triangles": n, "area_m2": float(mesh.area) if n else 0.0,
+        d.update({"triangles": n, "area_m2": mesh_area(mesh),
                   "area_in_box_m2": sample.area_in_box})
         error = self.surface.coverage_error(sample)
         if error is not None:

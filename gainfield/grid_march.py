@@ -22,10 +22,6 @@ import math
 import numba
 import numpy as np
 
-# OpenMP before TBB: an older TBB on the path (as some wheels bring) is refused with a
-# warning on every first use; OpenMP is there wherever torch is.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
 _ONE = np.float32(1.0)
 _TWO = np.float32(2.0)
 

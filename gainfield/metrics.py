@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -116,19 +117,154 @@ def surface_metrics(reconstructed: np.ndarray, ground_truth: np.ndarray,
                           float((d_gt_to_rec < threshold).mean()), threshold, len(rec), len(gt))
 
 
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _classify_faces(vertices, faces, lo, hi):
+    """Per face of (vertices, faces): 0 wholly beyond one face of the box [lo, hi], 1 wholly
+    inside it, 2 crossing a face; and its area."""
+    n = len(faces)
+    code = np.empty(n, np.int8)
+    area = np.empty(n, np.float64)
+    for f in numba.prange(n):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        beyond = False
+        inside = True
+        for k in range(3):
+            va, vb, vc = vertices[a, k], vertices[b, k], vertices[c, k]
+            if (va < lo[k] and vb < lo[k] and vc < lo[k]) or (va > hi[k] and vb > hi[k] and vc > hi[k]):
+                beyond = True
+            if va < lo[k] or vb < lo[k] or vc < lo[k] or va > hi[k] or vb > hi[k] or vc > hi[k]:
+                inside = False
+        code[f] = 0 if beyond else (1 if inside else 2)
+        ux, uy, uz = vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1], vertices[b, 2] - vertices[a, 2]
+        wx, wy, wz = vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1], vertices[c, 2] - vertices[a, 2]
+        cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        area[f] = 0.5 * math.sqrt(cx * cx + cy * cy + cz * cz)
+    return code, area
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _clip_faces(vertices, faces, lo, hi):
+    """The triangles (M, 3, 3) of faces clipped to the closed box [lo, hi] (Sutherland-Hodgman
+    against its six half-spaces, each polygon fanned from its first vertex): a face lying in
+    a box face is kept whole, as the inside test of the samples counts it in."""
+    out = np.empty((7 * len(faces), 3, 3))
+    m = 0
+    poly = np.empty((9, 3))
+    nxt = np.empty((9, 3))
+    for f in range(len(faces)):
+        for j in range(3):
+            poly[j] = vertices[faces[f, j]]
+        n = 3
+        for k in range(3):
+            for side in range(2):
+                bound = lo[k] if side == 0 else hi[k]
+                sign = 1.0 if side == 0 else -1.0
+                c = 0
+                for e in range(n):
+                    p, q = poly[e], poly[(e + 1) % n]
+                    dp, dq = sign * (p[k] - bound), sign * (q[k] - bound)
+                    if dp >= 0.0 and dq >= 0.0:
+                        nxt[c] = q
+                        c += 1
+                    elif dp >= 0.0:
+                        nxt[c] = p + (dp / (dp - dq)) * (q - p)
+                        nxt[c, k] = bound
+                        c += 1
+                    elif dq >= 0.0:
+                        nxt[c] = p + (dp / (dp - dq)) * (q - p)
+                        nxt[c, k] = bound
+                        nxt[c + 1] = q
+                        c += 2
+                n = c
+                poly[:n] = nxt[:n]
+                if n < 3:
+                    break
+            if n < 3:
+                break
+        for t in range(1, n - 1):
+            out[m, 0], out[m, 1], out[m, 2] = poly[0], poly[t], poly[t + 1]
+            m += 1
+    return out[:m]
+
+
+@dataclasses.dataclass
+class BoxedSurface:
+    """The part of a mesh inside a box: vertices (V, 3), faces (F, 3) and their areas (F,)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    areas: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return float(self.areas.sum())
+
+
+def surface_in_box(vertices, faces, lo, hi) -> BoxedSurface:
+    """The part of the mesh (vertices, faces) inside the closed box [lo, hi]: faces wholly
+    inside kept as they are, faces wholly beyond one box face dropped, and only the faces
+    crossing one clipped (:func:`_clip_faces`), in one compiled pass over the faces.  Faces
+    lying in a box face (a room's walls on its evaluation box) are inside, as the samples'
+    inside test counts them; otherwise it is the surface ``crop_mesh`` cuts (the tests
+    compare them), which drops such faces."""
+    vertices = np.ascontiguousarray(vertices, np.float64)
+    faces = np.ascontiguousarray(faces, np.int64)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    if len(faces) == 0:
+        return BoxedSurface(vertices[:0], faces[:0], np.zeros(0))
+    code, area = _classify_faces(vertices, faces, lo, hi)
+    inside = code == 1
+    crossing = code == 2
+    kept_faces, kept_areas = faces[inside], area[inside]
+    if not crossing.any():
+        return BoxedSurface(vertices, kept_faces, kept_areas)
+    pieces = _clip_faces(vertices, faces[crossing], lo, hi)
+    k = len(pieces)
+    piece_faces = np.arange(3 * k, dtype=np.int64).reshape(-1, 3)
+    piece_vertices = pieces.reshape(-1, 3)
+    _, piece_areas = _classify_faces(piece_vertices, piece_faces, lo, hi)
+    return BoxedSurface(np.concatenate([vertices, piece_vertices]),
+                        np.concatenate([kept_faces, piece_faces + len(vertices)]),
+                        np.concatenate([kept_areas, piece_areas]))
+
+
+def mesh_area(mesh) -> float:
+    """The total area of a mesh (m^2), as ``mesh.area`` but in one compiled pass."""
+    if _surface(mesh) is None:
+        return 0.0
+    inf = np.full(3, np.inf)
+    return float(_classify_faces(np.ascontiguousarray(mesh.vertices, np.float64),
+                                 np.ascontiguousarray(mesh.faces, np.int64), -inf, inf)[1].sum())
+
+
+def sample_surface(surface: BoxedSurface, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` seeded points (count, 3) uniform over a surface: a face drawn with probability
+    proportional to its area, a point uniform in it (trimesh's ``sample_surface`` rule)."""
+    total = surface.area
+    if count <= 0 or total <= 0:
+        return np.zeros((0, 3))
+    rng = np.random.default_rng(seed)
+    face = np.searchsorted(np.cumsum(surface.areas), rng.random(count) * total, side="right")
+    face = np.minimum(face, len(surface.faces) - 1)
+    r = rng.random((count, 2))
+    flip = r.sum(axis=1) > 1.0
+    r[flip] = 1.0 - r[flip]
+    tri = surface.vertices[surface.faces[face]]
+    a = tri[:, 0]
+    return a + r[:, :1] * (tri[:, 1] - a) + r[:, 1:] * (tri[:, 2] - a)
+
+
+def _surface(mesh) -> BoxedSurface | None:
+    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
+        return None
+    return mesh
+
+
 def sample_mesh_in_box(mesh, lo, hi, count: int = 300_000, seed: int = 0) -> np.ndarray:
     """Seeded uniform surface samples of ``mesh`` cropped to the box [lo, hi]."""
-    import trimesh
-
-    from gainfield.scene import crop_mesh
-
-    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
+    if _surface(mesh) is None:
         return np.zeros((0, 3))
-    cropped = crop_mesh(mesh, np.asarray(lo, float), np.asarray(hi, float))
-    if len(cropped.faces) == 0 or cropped.area <= 0:
-        return np.zeros((0, 3))
-    pts, _ = trimesh.sample.sample_surface(cropped, count, seed=seed)
-    return np.asarray(pts)
+    return sample_surface(surface_in_box(mesh.vertices, mesh.faces, lo, hi), count, seed=seed)
 
 
 def _inside(points: np.ndarray, lo, hi) -> np.ndarray:
@@ -149,30 +285,24 @@ def sample_surface_protocol(mesh, lo, hi, margin: float, density: float | None =
                             max_count: int | None = None) -> SurfaceSample:
     """Samples ``mesh`` in the box grown by ``margin`` at ``density`` points per m^2 (or,
     with ``density=None``, ``count`` points over its area inside [lo, hi])."""
-    import trimesh
-
-    from gainfield.scene import crop_mesh
-
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     empty = SurfaceSample(np.zeros((0, 3)), np.zeros(0, bool), 0.0)
-    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
+    if _surface(mesh) is None:
         return empty
-    grown = crop_mesh(mesh, lo - margin, hi + margin)
+    grown = surface_in_box(mesh.vertices, mesh.faces, lo - margin, hi + margin)
     if len(grown.faces) == 0 or grown.area <= 0:
         return empty
-    boxed = crop_mesh(grown, lo, hi)
-    area_in = float(boxed.area) if len(boxed.faces) else 0.0
+    area_in = surface_in_box(grown.vertices, grown.faces, lo, hi).area
     if density is None:
         if area_in <= 0:
-            return SurfaceSample(np.zeros((0, 3)), np.zeros(0, bool), 0.0)
+            return empty
         density = count / area_in
     n = int(round(density * grown.area))
     if max_count is not None:
         n = min(n, max_count)
     if n <= 0:
         return empty
-    pts, _ = trimesh.sample.sample_surface(grown, n, seed=seed)
-    pts = np.asarray(pts)
+    pts = sample_surface(grown, n, seed=seed)
     return SurfaceSample(pts, _inside(pts, lo, hi), area_in)
 
 

@@ -91,3 +91,51 @@ def test_ground_truth_against_a_second_sample_reads_the_sampling_floor(cabin):
     assert r.completion == pytest.approx(expected, rel=0.15)
     assert 0.0 < r.completion_ratio < 0.6  # a 1 cm threshold at ~1.6 cm mean spacing
     assert r.as_dict()["accuracy_cm"] == pytest.approx(100 * r.accuracy)
+
+
+def test_the_fast_box_cut_is_the_surface_crop_mesh_cuts_and_samples_it_as_trimesh_does():
+    from gainfield.metrics import mesh_area, sample_surface, surface_in_box
+    from gainfield.scene import crop_mesh
+
+    # A sphere and a plane crossing every face of the box, and triangles wholly outside it.
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    plane = _plane(size=3.0, z=0.2)
+    far = _plane(size=0.5, z=5.0)
+    mesh = trimesh.util.concatenate([sphere, plane, far])
+    lo, hi = np.array([-0.7, -0.8, -0.6]), np.array([0.6, 0.9, 0.5])
+    cut = surface_in_box(mesh.vertices, mesh.faces, lo, hi)
+    reference = crop_mesh(mesh, lo, hi)
+    assert 0.0 < cut.area < mesh.area
+    assert cut.area == pytest.approx(reference.area, rel=1e-12)
+    assert mesh_area(mesh) == pytest.approx(mesh.area, rel=1e-12)
+    # The same surface: each cut face's centroid lies on the reference's cut surface, and
+    # the samples spread over the sphere and the plane as their areas inside the box.
+    centroids = cut.vertices[cut.faces].mean(axis=1)
+    _, dist, _ = trimesh.proximity.closest_point(reference, centroids)
+    assert dist.max() < 1e-9
+    pts = sample_surface(cut, 40_000, seed=3)
+    assert np.all((pts >= lo - 1e-9) & (pts <= hi + 1e-9))
+    on_plane = np.abs(pts[:, 2] - 0.2) < 1e-3
+    plane_area = crop_mesh(plane, lo, hi).area
+    assert on_plane.mean() == pytest.approx(plane_area / reference.area, abs=0.01)
+    # Nothing in the box, or a box around everything.
+    assert surface_in_box(far.vertices, far.faces, lo, hi).area == 0.0
+    big = surface_in_box(mesh.vertices, mesh.faces, lo - 10, hi + 10)
+    assert big.area == pytest.approx(mesh.area, rel=1e-12) and len(big.faces) == len(mesh.faces)
+
+
+def test_a_room_whose_walls_lie_on_the_box_faces_is_inside_it():
+    """The childroom's walls, floor and ceiling lie on its evaluation box: they are the scene,
+    and the samples' inside test counts them in, so the box's area must too (trimesh's plane
+    slicing drops faces lying in the plane: the old protocol read 39 of the room's 183 m^2)."""
+    from gainfield.metrics import sample_surface_protocol, surface_in_box
+
+    room = trimesh.creation.box(extents=(2.0, 2.0, 2.0))      # walls on x, y, z = +-1
+    # A floor on z = -1 reaching past the walls: cut at them, kept where it lies in the box face.
+    floor = trimesh.Trimesh([[-2, -2, -1], [2, -2, -1], [2, 2, -1], [-2, 2, -1]], [[0, 1, 2], [0, 2, 3]])
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    assert surface_in_box(room.vertices, room.faces, lo, hi).area == pytest.approx(24.0)
+    assert surface_in_box(floor.vertices, floor.faces, lo, hi).area == pytest.approx(4.0)
+    s = sample_surface_protocol(room, lo, hi, margin=0.5, count=10_000, seed=0)
+    assert s.area_in_box == pytest.approx(24.0) and s.inside.all()
+    assert abs(len(s.points) - 10_000) <= 1
