@@ -440,7 +440,7 @@ class Nerf:
     # -- queries ------------------------------------------------------------------------------
     @torch.no_grad()
     def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
-               chunk: int = 8192, refine: bool = True) -> dict:
+               chunk: int | None = None, refine: bool = True) -> dict:
         """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
 
         ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast), or is
@@ -460,12 +460,13 @@ class Nerf:
 
     @torch.no_grad()
     def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
-                      depth_guess: np.ndarray | None = None, chunk: int = 8192,
+                      depth_guess: np.ndarray | None = None, chunk: int | None = None,
                       refine: bool = True) -> dict:
         """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
         depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels, or a function
         ``(u, v) -> depths`` asked only for the pixels where the field's own depth search
-        (``refine``) found no surface."""
+        (``refine``) found no surface. ``chunk``: rays a pass (default :meth:`query_chunk`)."""
+        chunk = chunk or self.query_chunk()
         u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
         o, d = camera_rays(camera, X_WC, u, v)
         n = len(o)
@@ -494,6 +495,13 @@ class Nerf:
         rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
         return {"rgb": rgb, "depth": torch.cat(depth).numpy().astype(np.float32),
                 "variance": torch.cat(var).numpy()}
+
+    def query_chunk(self) -> int:
+        """Rays a pass of a query render: 4096 on the CPU, where a pass's temporaries (~100k
+        samples) then stay in cache (measured on 2 cores, the same images: 1.40 s a 400 x 400
+        view against 1.73 s at 8192; a planning step's view uncertainties 0.81 s against 1.3 s
+        at 32768); 32768 on a GPU, which wants big batches."""
+        return 4096 if self.device.type == "cpu" else 32768
 
     def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
                    samples: int = 48) -> torch.Tensor:
@@ -599,7 +607,7 @@ class Nerf:
         return self._grid
     @torch.no_grad()
     def view_uncertainty(self, camera: CameraModel, poses, depth_guesses=None,
-                         num_rays: int | None = None, chunk_rays: int = 32768) -> np.ndarray:
+                         num_rays: int | None = None, chunk_rays: int | None = None) -> np.ndarray:
         """Neural uncertainty sigma_v^2 = (1/R) sum_r sum_i W_ri sigma_ri^2 of each view.
 
         ``poses`` (V, 4, 4); ``depth_guesses`` (V, R) z-depths for the rays (e.g. the TSDF's
@@ -608,6 +616,7 @@ class Nerf:
         asked one at a time or together.
         """
         R = num_rays or self.cfg.uncertainty_rays
+        chunk_rays = chunk_rays or self.query_chunk()
         poses = np.asarray(poses, float).reshape(-1, 4, 4)
         u, v = self.uncertainty_pixels(camera, R)
         d_C = camera.pixel_rays(u, v)                     # camera_rays of every view at once
