@@ -308,10 +308,11 @@ def _mesh_resolution(m: Mission) -> float:
     return m.scenario.evaluation.mesh_resolution  # resolved: l_res / 5 unless the scenario set it
 
 
-def _step_evaluation(m: Mission, step: int) -> dict:
+def _step_evaluation(m: Mission, step: int, mesh_colour: bool = False) -> dict:
     """Quality after a planning step: the final protocol on a fixed subset of the test
     views (same resolution, same surface samples), so each point estimates the final
-    figure with the standard error it states."""
+    figure with the standard error it states. Its mesh is grey (the same surface, sooner)
+    unless ``mesh_colour``: the last point's is the final evaluation's, shared."""
     from gainfield.evaluation import evaluate_fine_tsdf, evaluate_nerf
 
     t = time.perf_counter()
@@ -320,7 +321,8 @@ def _step_evaluation(m: Mission, step: int) -> dict:
         rec, _ = evaluate_fine_tsdf(ev, m.stack.log.keyframes)
     else:
         rec, _ = evaluate_nerf(ev, m.trainer.nerf, m.mapper.volume, m.stack.log.keyframes,
-                               m.scenario.evaluation.mesh_method, _mesh_resolution(m), memo=m.mesh_memo)
+                               m.scenario.evaluation.mesh_method, _mesh_resolution(m), memo=m.mesh_memo,
+                               mesh_colour=mesh_colour)
     return {"step": step, "views": len(m.stack.log),
             "nerf_iterations": m.trainer.nerf.iteration if m.trainer is not None else 0,
             "psnr": rec["psnr"], "psnr_sem": rec["psnr_sem"], "ssim": rec["ssim"],
@@ -406,7 +408,7 @@ def _train_and_evaluate(out: Path, m: Mission, result: dict) -> dict:
             t = time.perf_counter()
             try:
                 if s.evaluation.per_step:
-                    m.per_step.append({**_step_evaluation(m, len(m.planner.results)),
+                    m.per_step.append({**_step_evaluation(m, len(m.planner.results), mesh_colour=True),
                                        "after_final_training": True})
                 result["evaluation"] = _evaluate(m, out)
             except Exception as e:  # noqa: BLE001 - keep what was written

@@ -228,7 +228,7 @@ MESH_RENDER_SCALE = 0.5  # the NeRF renders its fused-depth mesh at half the key
 
 
 def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
-              resolution: float = 0.02, render_scale: float = MESH_RENDER_SCALE):
+              resolution: float = 0.02, render_scale: float = MESH_RENDER_SCALE, colour: bool = True):
     """The NeRF's surface as a mesh.
 
     ``fused_depth`` (default): the NeRF's own depth and colour rendered at the keyframes'
@@ -238,6 +238,8 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
     density that renders the walls may never cross a fixed level.
     ``density``: marching cubes of the density at the level ln 2 / ``resolution``, over the
     evaluation box grown by the sampling margin.
+    ``colour=False``: the fused mesh grey, its keyframe renders without the colour branch
+    (the same depths, so the same surface and figures, ~15% sooner: the per-step curve).
     """
     from gainfield.metrics import evaluation_margin
 
@@ -258,21 +260,24 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
     tsdf = FineTsdf(lo, hi, voxel, depth_max=scene.config.camera.depth_max, margin=margin)
     for kf in keyframes:
         cam = kf.camera().scaled(render_scale)
-        out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC))
-        tsdf.integrate(out["rgb"], out["depth"], cam, kf.X_WC)
+        out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC), color=colour)
+        rgb = out["rgb"] if colour else np.full_like(out["rgb"], 128)
+        tsdf.integrate(rgb, out["depth"], cam, kf.X_WC)
     return tsdf.mesh()
 
 
 def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "fused_depth",
                   mesh_resolution: float = 0.02, out: Path | None = None,
-                  images_saved: int = 0, memo: dict | None = None) -> tuple[dict, object]:
+                  images_saved: int = 0, memo: dict | None = None,
+                  mesh_colour: bool = True) -> tuple[dict, object]:
     """Images and surface of the online NeRF (query-time depth guesses from the coarse
     TSDF where its own depth search fails, as the planner sees it); (record, mesh).
 
     ``memo`` (a dict the caller keeps): the mesh and its surface figures are kept there and
     reused by the next call for the same model version, keyframes, map, mesh settings and
     surface samples (the mission's last per-step point and its final evaluation score the
-    same mesh: it is extracted and scored once)."""
+    same mesh: it is extracted and scored once). ``mesh_colour=False``: a grey mesh, the
+    same surface figures sooner (:func:`nerf_mesh`)."""
     import time
 
     cam = ev.camera
@@ -287,12 +292,13 @@ def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "f
     images = ev.images(render, save_dir=(out / "heldout") if out else None, images_saved=images_saved)
     images_s = time.perf_counter() - t
     t = time.perf_counter()
-    key = (nerf.version, len(keyframes), getattr(volume, "version", None), mesh_method, mesh_resolution)
+    key = (nerf.version, len(keyframes), getattr(volume, "version", None), mesh_method, mesh_resolution,
+           mesh_colour)
     reused = memo is not None and memo.get("key") == key and memo.get("surface_evaluator") is ev.surface
     if reused:
         mesh, surface = memo["mesh"], memo["surface"]
     else:
-        mesh = nerf_mesh(nerf, ev.scene, volume, keyframes, mesh_method, mesh_resolution)
+        mesh = nerf_mesh(nerf, ev.scene, volume, keyframes, mesh_method, mesh_resolution, colour=mesh_colour)
         surface = ev.mesh(mesh)
         if memo is not None:
             memo.clear()

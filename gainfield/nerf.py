@@ -128,10 +128,9 @@ class TriPlaneField(nn.Module):
             # Queries: one grid_sample per level over its three planes stacked (the same
             # sums, a third less time; the stacking copy pays off only on big batches).
             grid = torch.stack([xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]]]).view(3, 1, -1, 2)
-            return torch.cat([F.grid_sample(torch.cat(list(self.planes[3 * level:3 * level + 3])), grid,
-                                            mode="bilinear", padding_mode="border",
+            return torch.cat([F.grid_sample(stacked, grid, mode="bilinear", padding_mode="border",
                                             align_corners=False).sum(dim=0)[:, 0]
-                              for level in range(len(self.planes) // 3)]).T
+                              for stacked in self.stacked_planes()]).T
         coords = (xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]])
         out = []
         for level in range(len(self.planes) // 3):
@@ -142,6 +141,18 @@ class TriPlaneField(nn.Module):
                                           padding_mode="border", align_corners=False)[0, :, 0].T
             out.append(acc)
         return torch.cat(out, dim=1)
+
+    def stacked_planes(self) -> list:
+        """Each level's three planes stacked (3, C, R, R) for the queries' one grid_sample a
+        level; kept until a plane changes (torch counts every in-place update of a tensor:
+        the optimiser's steps, ``load_state_dict``), instead of a 25 MB copy every batch."""
+        key = tuple((p.data_ptr(), p._version) for p in self.planes)
+        if getattr(self, "_stacked_key", None) != key:
+            with torch.no_grad():
+                self._stacked = [torch.cat(list(self.planes[3 * level:3 * level + 3]))
+                                 for level in range(len(self.planes) // 3)]
+            self._stacked_key = key
+        return self._stacked
 
     def forward(self, x: torch.Tensor, d: torch.Tensor):
         """x (N, 3) points, d (N, 3) unit directions -> rgb (N, 3), var (N,), rho (N,)."""
@@ -247,19 +258,28 @@ def _weights(rho: torch.Tensor, z: torch.Tensor, norms: torch.Tensor) -> torch.T
 
 def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
                 z: torch.Tensor, background: torch.Tensor, weighted: bool = True,
-                min_weight: float = 0.0) -> RenderOut:
+                min_weight: float = 0.0, color: bool = True) -> RenderOut:
     """Composites the field along rays ``origins + z * dirs`` (dirs with unit z in the
     camera, so z is the camera's z-depth; metric spacing is dz * |dir|).
 
     ``min_weight`` > 0 (queries only: without gradients, ``weighted``): the density first,
     then the colour branch only at samples of weight above it and no feature read outside
     the field's box; the skipped samples' colour and variance count as zero, which changes
-    a ray's colour by at most S x ``min_weight`` and leaves its depth and opacity exact."""
+    a ray's colour by at most S x ``min_weight`` and leaves its depth and opacity exact.
+    ``color=False`` (with ``min_weight`` > 0): no colour branch at all, the depth and opacity
+    only (colour and variance zero, the background composited): what a surface needs."""
     R, S = z.shape
     norms = dirs.norm(dim=1, keepdim=True)
     pts = origins[:, None, :] + z[..., None] * dirs[:, None, :]
     unit = (dirs / norms)[:, None, :].expand(R, S, 3)
     if min_weight > 0 and weighted and not torch.is_grad_enabled():
+        if not color:
+            rho = field.density(pts.reshape(-1, 3))
+            w = _weights(rho.view(R, S), z, norms)
+            opacity = w.sum(dim=1)
+            depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
+            rgb = torch.zeros(R, 3, dtype=z.dtype, device=z.device) + (1.0 - opacity)[:, None] * background
+            return RenderOut(rgb, depth, torch.zeros_like(depth), opacity, w, z)
         w, keep, h, d = _weighted_samples(field, pts.reshape(-1, 3), unit.reshape(-1, 3), z, norms, min_weight)
         rgb, var = field.color_and_variance(h, d)
         wk = w.reshape(-1)[keep]
@@ -440,7 +460,7 @@ class Nerf:
     # -- queries ------------------------------------------------------------------------------
     @torch.no_grad()
     def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
-               chunk: int | None = None, refine: bool = True) -> dict:
+               chunk: int | None = None, refine: bool = True, color: bool = True) -> dict:
         """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
 
         ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast), or is
@@ -453,7 +473,8 @@ class Nerf:
         v, u = np.mgrid[0:camera.height, 0:camera.width]
         g = depth_guess if depth_guess is None or callable(depth_guess) else \
             np.asarray(depth_guess, np.float32).ravel()
-        out = self.render_pixels(camera, X_WC, u.ravel(), v.ravel(), g, chunk=chunk, refine=refine)
+        out = self.render_pixels(camera, X_WC, u.ravel(), v.ravel(), g, chunk=chunk, refine=refine,
+                                 color=color)
         H, W = camera.height, camera.width
         return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
                 "variance": out["variance"].reshape(H, W)}
@@ -461,11 +482,13 @@ class Nerf:
     @torch.no_grad()
     def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
                       depth_guess: np.ndarray | None = None, chunk: int | None = None,
-                      refine: bool = True) -> dict:
+                      refine: bool = True, color: bool = True) -> dict:
         """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
         depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels, or a function
         ``(u, v) -> depths`` asked only for the pixels where the field's own depth search
-        (``refine``) found no surface. ``chunk``: rays a pass (default :meth:`query_chunk`)."""
+        (``refine``) found no surface. ``chunk``: rays a pass (default :meth:`query_chunk`).
+        ``color=False``: the depth only (the same depth; no colour branch, rgb the background
+        over the transparent part, variance zero)."""
         chunk = chunk or self.query_chunk()
         u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
         o, d = camera_rays(camera, X_WC, u, v)
@@ -487,7 +510,8 @@ class Nerf:
                     fill = np.asarray(depth_guess(u[a:a + chunk][idx], v[a:a + chunk][idx]), np.float32)
                     gg[need] = torch.from_numpy(fill).to(self.device)
             out = render_rays(self.field, oo, dd, sample_depths(gg, self.cfg, None),
-                              self.background, self.cfg.weighted_uncertainty, self.cfg.render_min_weight)
+                              self.background, self.cfg.weighted_uncertainty, self.cfg.render_min_weight,
+                              color=color or self.cfg.render_min_weight <= 0)
             rgb.append(out.rgb.cpu())
             depth.append(torch.where(out.opacity > 0.5, out.depth,
                                      torch.full_like(out.depth, float("inf"))).cpu())
@@ -497,11 +521,10 @@ class Nerf:
                 "variance": torch.cat(var).numpy()}
 
     def query_chunk(self) -> int:
-        """Rays a pass of a query render: 4096 on the CPU, where a pass's temporaries (~100k
-        samples) then stay in cache (measured on 2 cores, the same images: 1.40 s a 400 x 400
-        view against 1.73 s at 8192; a planning step's view uncertainties 0.81 s against 1.3 s
-        at 32768); 32768 on a GPU, which wants big batches."""
-        return 4096 if self.device.type == "cpu" else 32768
+        """Rays a pass of a query render: 8192 on the CPU (the renders' speed is flat from
+        4096 to 8192 in a warm process, and at 8192 the uncertainties are those a pass of
+        32768 gives: measured the same), 32768 on a GPU, which wants big batches."""
+        return 8192 if self.device.type == "cpu" else 32768
 
     def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
                    samples: int = 48) -> torch.Tensor:

@@ -233,12 +233,12 @@ class _TruthModel:
     def __init__(self, scene):
         self.scene, self.renders = scene, 0
 
-    def render(self, camera, X, depth_guess=None):
+    def render(self, camera, X, depth_guess=None, color=True):
         from gainfield.rendering import GroundTruthRenderer
 
         self.renders += 1
         rgb, depth = GroundTruthRenderer(self.scene, camera).render(X)
-        return {"rgb": rgb, "depth": depth}
+        return {"rgb": rgb if color else np.zeros_like(rgb), "depth": depth}
 
 
 def _ring_keyframes(scene, cam, count=3):
@@ -293,6 +293,11 @@ def test_the_mesh_of_one_model_is_extracted_and_scored_once_for_two_evaluations(
     assert not evaluate_nerf(ev, model, None, kfs, memo=memo)[0]["mesh_reused"] and model.renders == 9
     assert not evaluate_nerf(ev, model, None, kfs[:2], memo=memo)[0]["mesh_reused"]
     assert not evaluate_nerf(ev, model, None, kfs[:2], mesh_resolution=0.03, memo=memo)[0]["mesh_reused"]
+    # A grey mesh (the per-step curve's) has the same surface; it is not the coloured one.
+    grey, grey_mesh = evaluate_nerf(ev, model, None, kfs, memo=memo, mesh_colour=False)
+    assert not grey["mesh_reused"] and grey["surface"] == plain["surface"]
+    assert np.all(np.asarray(grey_mesh.visual.vertex_colors)[:, :3] == 128)
+    assert not evaluate_nerf(ev, model, None, kfs, memo=memo)[0]["mesh_reused"]
 
 
 def test_a_near_empty_mesh_is_an_evaluation_error_not_a_number():

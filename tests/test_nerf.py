@@ -219,6 +219,20 @@ def test_query_render_skipping_light_samples_matches_the_full_render(box_scene):
     assert torch.allclose(train.rgb.detach(), full.rgb, atol=1e-6)
 
 
+def test_a_depth_only_render_has_the_depth_of_the_full_render(box_scene):
+    """render(..., color=False) (the per-step curve's meshes) skips the colour branch: the
+    depth is the full render's to the bit, the colour only the background over the
+    transparent part."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    X = _views(0.4, 0.0, 1, radius=3.0)[0]
+    full, depth_only = nerf.render(CAM, X), nerf.render(CAM, X, color=False)
+    assert np.isfinite(full["depth"]).mean() > 0.1   # a surface in the view
+    assert np.array_equal(full["depth"], depth_only["depth"])
+    assert not np.array_equal(full["rgb"], depth_only["rgb"])
+    assert np.all(depth_only["variance"] == 0)
+
+
 def test_query_features_equal_the_training_features(box_scene):
     """Big no-grad batches read each level's three planes in one stacked grid_sample: the
     same features as the per-plane path that training differentiates."""
