@@ -128,9 +128,10 @@ class TriPlaneField(nn.Module):
             # Queries: one grid_sample per level over its three planes stacked (the same
             # sums, a third less time; the stacking copy pays off only on big batches).
             grid = torch.stack([xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]]]).view(3, 1, -1, 2)
-            return torch.cat([F.grid_sample(stacked, grid, mode="bilinear", padding_mode="border",
+            return torch.cat([F.grid_sample(torch.cat(list(self.planes[3 * level:3 * level + 3])), grid,
+                                            mode="bilinear", padding_mode="border",
                                             align_corners=False).sum(dim=0)[:, 0]
-                              for stacked in self.stacked_planes()]).T
+                              for level in range(len(self.planes) // 3)]).T
         coords = (xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]])
         out = []
         for level in range(len(self.planes) // 3):
@@ -141,18 +142,6 @@ class TriPlaneField(nn.Module):
                                           padding_mode="border", align_corners=False)[0, :, 0].T
             out.append(acc)
         return torch.cat(out, dim=1)
-
-    def stacked_planes(self) -> list:
-        """Each level's three planes stacked (3, C, R, R) for the queries' one grid_sample a
-        level; kept until a plane changes (torch counts every in-place update of a tensor:
-        the optimiser's steps, ``load_state_dict``), instead of a 25 MB copy every batch."""
-        key = tuple((p.data_ptr(), p._version) for p in self.planes)
-        if getattr(self, "_stacked_key", None) != key:
-            with torch.no_grad():
-                self._stacked = [torch.cat(list(self.planes[3 * level:3 * level + 3]))
-                                 for level in range(len(self.planes) // 3)]
-            self._stacked_key = key
-        return self._stacked
 
     def forward(self, x: torch.Tensor, d: torch.Tensor):
         """x (N, 3) points, d (N, 3) unit directions -> rgb (N, 3), var (N,), rho (N,)."""
@@ -460,7 +449,7 @@ class Nerf:
     # -- queries ------------------------------------------------------------------------------
     @torch.no_grad()
     def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
-               chunk: int | None = None, refine: bool = True, color: bool = True) -> dict:
+               chunk: int = 8192, refine: bool = True, color: bool = True) -> dict:
         """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
 
         ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast), or is
@@ -481,15 +470,14 @@ class Nerf:
 
     @torch.no_grad()
     def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
-                      depth_guess: np.ndarray | None = None, chunk: int | None = None,
+                      depth_guess: np.ndarray | None = None, chunk: int = 8192,
                       refine: bool = True, color: bool = True) -> dict:
         """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
         depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels, or a function
         ``(u, v) -> depths`` asked only for the pixels where the field's own depth search
-        (``refine``) found no surface. ``chunk``: rays a pass (default :meth:`query_chunk`).
+        (``refine``) found no surface.
         ``color=False``: the depth only (the same depth; no colour branch, rgb the background
         over the transparent part, variance zero)."""
-        chunk = chunk or self.query_chunk()
         u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
         o, d = camera_rays(camera, X_WC, u, v)
         n = len(o)
@@ -519,12 +507,6 @@ class Nerf:
         rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
         return {"rgb": rgb, "depth": torch.cat(depth).numpy().astype(np.float32),
                 "variance": torch.cat(var).numpy()}
-
-    def query_chunk(self) -> int:
-        """Rays a pass of a query render: 8192 on the CPU (the renders' speed is flat from
-        4096 to 8192 in a warm process, and at 8192 the uncertainties are those a pass of
-        32768 gives: measured the same), 32768 on a GPU, which wants big batches."""
-        return 8192 if self.device.type == "cpu" else 32768
 
     def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
                    samples: int = 48) -> torch.Tensor:
@@ -630,7 +612,7 @@ class Nerf:
         return self._grid
     @torch.no_grad()
     def view_uncertainty(self, camera: CameraModel, poses, depth_guesses=None,
-                         num_rays: int | None = None, chunk_rays: int | None = None) -> np.ndarray:
+                         num_rays: int | None = None, chunk_rays: int = 32768) -> np.ndarray:
         """Neural uncertainty sigma_v^2 = (1/R) sum_r sum_i W_ri sigma_ri^2 of each view.
 
         ``poses`` (V, 4, 4); ``depth_guesses`` (V, R) z-depths for the rays (e.g. the TSDF's
@@ -639,7 +621,6 @@ class Nerf:
         asked one at a time or together.
         """
         R = num_rays or self.cfg.uncertainty_rays
-        chunk_rays = chunk_rays or self.query_chunk()
         poses = np.asarray(poses, float).reshape(-1, 4, 4)
         u, v = self.uncertainty_pixels(camera, R)
         d_C = camera.pixel_rays(u, v)                     # camera_rays of every view at once

@@ -238,10 +238,13 @@ def test_query_features_equal_the_training_features(box_scene):
     same features as the per-plane path that training differentiates."""
     nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 2))
     xn = torch.rand(70000, 3) * 2 - 1
-    train_path = nerf.field.features(xn).detach()
-    with torch.no_grad():
-        query_path = nerf.field.features(xn)
-    assert torch.allclose(query_path, train_path, atol=1e-6)
+    for _ in range(2):   # and again after training (the fused optimiser updates the planes in
+        #                   place without bumping their version: nothing may be cached on it)
+        train_path = nerf.field.features(xn).detach()
+        with torch.no_grad():
+            query_path = nerf.field.features(xn)
+        assert torch.allclose(query_path, train_path, atol=1e-6)
+        nerf.train(3)
 
 
 def test_non_finite_loss_is_skipped_and_model_untouched(box_scene):
