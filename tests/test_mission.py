@@ -259,6 +259,12 @@ def test_evaluate_rescores_a_stored_mission_to_the_same_figures(two_runs, tmp_pa
 # for the same seed): 12 views at 100 x 100 vary that much with the flight, so its floor
 # is 3/4 of the lower of the two measured flights.
 QUICK_FLOORS = {"cabin": (8.0, 0.25), "childroom": (3.0, 0.15), "alexander": (80.0, 0.12)}
+# Ground-truth points of that coverage check.  The childroom's floor was measured when the box
+# cut dropped its walls (they lie on its evaluation box): its 20k points went to 39 of its
+# 183 m^2, 93k points over the whole room.  Scored at 20k over the whole room (a sample every
+# ~10 cm, twice the threshold) the same kind of mesh reads half, so it keeps the density its
+# floor was measured at; the cabin's and alexander's cut was right all along.
+QUICK_POINTS = {"cabin": 20_000, "childroom": 93_000, "alexander": 20_000}
 
 
 @pytest.mark.parametrize("name", sorted(QUICK_FLOORS))
@@ -286,6 +292,7 @@ def test_quick_mission_of_each_shipped_scene_moves_and_covers_it(name, tmp_path)
     assert "surface_error" not in ev and math.isfinite(ev["accuracy_cm"])
     scene = load_scene(name)
     threshold = max(scene.config.completion_threshold, 2 * ev["mesh_voxel_m"])
-    coverage = SurfaceEvaluator(scene, count=20_000, seed=0, threshold=threshold).score(
+    coverage = SurfaceEvaluator(scene, count=QUICK_POINTS[name], seed=0, threshold=threshold).score(
         trimesh.load(tmp_path / "mesh.ply")).completion_ratio
+    print(f"{name}: path {r['path_length_m']:.1f} m, coverage {coverage:.3f} at {100 * threshold:.1f} cm")
     assert coverage >= min_coverage, (coverage, threshold)
