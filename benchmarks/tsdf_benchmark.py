@@ -52,6 +52,37 @@ def bench_integration(scene, data, voxel, label):
     return vol
 
 
+def bench_big_mesh_scoring(scene, min_faces: int = 1_500_000):
+    """Scoring a mesh the size of a mission's reconstruction (the NeRF's fused mesh of the
+    cabin: ~1.8M faces): the ground truth subdivided until it has ``min_faces``; the cut to
+    the evaluation box (compiled, only the boundary faces clipped) against trimesh's plane
+    slicing of the whole mesh that it replaced."""
+    from gainfield.metrics import SurfaceEvaluator, evaluation_margin, surface_in_box
+    from gainfield.scene import crop_mesh
+
+    mesh = scene.ground_truth_mesh()
+    while len(mesh.faces) < min_faces:
+        mesh = mesh.subdivide()
+    ev = SurfaceEvaluator(scene)
+    ev.score(mesh)
+    t = time.perf_counter()
+    m = ev.score(mesh)
+    score_s = time.perf_counter() - t
+    lo, hi = scene.evaluation_bounds()
+    margin = evaluation_margin(lo, hi)
+    t = time.perf_counter()
+    cut = surface_in_box(mesh.vertices, mesh.faces, lo - margin, hi + margin)
+    surface_in_box(cut.vertices, cut.faces, lo, hi)
+    ours_s = time.perf_counter() - t
+    t = time.perf_counter()
+    old = crop_mesh(mesh, lo - margin, hi + margin)
+    crop_mesh(old, lo, hi).area
+    old_s = time.perf_counter() - t
+    print(f"scoring a {len(mesh.faces) / 1e6:.2f}M-face mesh: {score_s:8.2f} s (Acc {100 * m.accuracy:.2f} cm); "
+          f"its two box cuts {ours_s:.2f} s, trimesh's plane slicing {old_s:.2f} s "
+          f"(areas {cut.area:.3f} / {old.area:.3f} m^2)")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=20)
@@ -77,6 +108,7 @@ def main():
     m = mesh_metrics(mesh, scene, count=300_000)
     print(f"surface metrics 300k:  {time.perf_counter() - t:8.2f} s (incl. sampling both surfaces)"
           f"; accuracy {100 * m.accuracy:.2f} cm (ground truth against itself)")
+    bench_big_mesh_scoring(scene)
     print(f"peak memory (RSS):     {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:8.0f} MiB")
     import open3d as o3d
     lo, _ = scene.flight_bounds()
