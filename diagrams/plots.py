@@ -16,6 +16,8 @@ def write_plots(out: Path, m, traj: np.ndarray) -> None:
     scene = m.scene
     fig, ax = plt.subplots(figsize=(7, 7))
     gt = scene.sample_surface(20_000, seed=0, crop=True)
+    lo, hi = scene.evaluation_bounds()   # a room's floor and ceiling on the box would hide all
+    gt = gt[(gt[:, 2] > lo[2] + 1e-3) & (gt[:, 2] < hi[2] - 1e-3)]
     ax.scatter(gt[:, 0], gt[:, 1], s=0.3, c="0.75", label="scene (ground truth)")
     sc = None
     for r in m.planner.results:

@@ -317,11 +317,17 @@ class Scene:
 
     # -- ground truth -------------------------------------------------------------------
     def ground_truth_mesh(self, crop: bool = False) -> trimesh.Trimesh:
-        """The rendered surfaces as one mesh in W (cropped to the evaluation box on request)."""
+        """The rendered surfaces as one mesh in W (cropped to the closed evaluation box on
+        request: faces lying in a box face, as a room's walls do, are kept)."""
         if not crop:
             return self._mesh
+        from gainfield.metrics import surface_in_box
+
         lo, hi = self.evaluation_bounds()
-        return crop_mesh(self._mesh, lo, hi)
+        cut = surface_in_box(self._mesh.vertices, self._mesh.faces, lo, hi)
+        mesh = trimesh.Trimesh(cut.vertices, cut.faces, process=False)
+        mesh.remove_unreferenced_vertices()
+        return mesh
 
     def sample_surface(self, count: int = 300_000, seed: int = 0, crop: bool = True) -> np.ndarray:
         """Seeded uniform samples (count, 3) on the (cropped) ground-truth surface."""

@@ -125,6 +125,8 @@ def test_cropped_mesh_stays_in_box(cabin):
 
 def test_heldout_views_of_childroom_are_in_free_space():
     scene = load_scene("childroom")
+    # Its walls, floor and ceiling lie on its evaluation box: the cropped room is all of it.
+    assert scene.ground_truth_mesh(crop=True).area == pytest.approx(scene.ground_truth_mesh().area)
     views = scene.heldout_views("all")
     assert len(views) == 320
     p = np.array([X[:3, 3] for X in views])
