@@ -11,8 +11,9 @@ _os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")
 # TBB on the path (as some wheels bring) is refused with a warning on every first use;
 # OpenMP is there wherever torch is.  The variable is read when numba loads; if it already
 # has, its config is set directly.
-_os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
-if "numba" in __import__("sys").modules:
-    __import__("sys").modules["numba"].config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+if "NUMBA_THREADING_LAYER_PRIORITY" not in _os.environ:   # a user's choice stands
+    _os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = "omp tbb workqueue"
+    if "numba" in __import__("sys").modules:
+        __import__("sys").modules["numba"].config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 __version__ = "0.1.0"

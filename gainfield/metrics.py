@@ -147,10 +147,13 @@ def _clip_faces(vertices, faces, lo, hi):
     """The triangles (M, 3, 3) of faces clipped to the closed box [lo, hi] (Sutherland-Hodgman
     against its six half-spaces, each polygon fanned from its first vertex): a face lying in
     a box face is kept whole, as the inside test of the samples counts it in."""
-    out = np.empty((7 * len(faces), 3, 3))
+    # A triangle clipped by six planes has at most 9 vertices (7 triangles); rounding can add
+    # one at a plane a face grazes, so the buffers hold 16 and a polygon never grows past them.
+    cap = 16
+    out = np.empty(((cap - 2) * len(faces), 3, 3))
     m = 0
-    poly = np.empty((9, 3))
-    nxt = np.empty((9, 3))
+    poly = np.empty((cap, 3))
+    nxt = np.empty((cap, 3))
     for f in range(len(faces)):
         for j in range(3):
             poly[j] = vertices[faces[f, j]]
@@ -161,6 +164,8 @@ def _clip_faces(vertices, faces, lo, hi):
                 sign = 1.0 if side == 0 else -1.0
                 c = 0
                 for e in range(n):
+                    if c > cap - 2:
+                        break
                     p, q = poly[e], poly[(e + 1) % n]
                     dp, dq = sign * (p[k] - bound), sign * (q[k] - bound)
                     if dp >= 0.0 and dq >= 0.0:
@@ -187,6 +192,14 @@ def _clip_faces(vertices, faces, lo, hi):
     return out[:m]
 
 
+def _closed_box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """The box [lo, hi] grown by a rounding tolerance (1e-9 of its size): a face meant to
+    lie in a box face (a room's wall, moved or turned by a transform) stays inside."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    tol = 1e-9 * max(1.0, float(np.abs(hi - lo).max()), float(np.abs(lo).max()), float(np.abs(hi).max()))
+    return lo - tol, hi + tol
+
+
 @dataclasses.dataclass
 class BoxedSurface:
     """The part of a mesh inside a box: vertices (V, 3), faces (F, 3) and their areas (F,)."""
@@ -209,7 +222,7 @@ def surface_in_box(vertices, faces, lo, hi) -> BoxedSurface:
     compare them), which drops such faces."""
     vertices = np.ascontiguousarray(vertices, np.float64)
     faces = np.ascontiguousarray(faces, np.int64)
-    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    lo, hi = _closed_box(lo, hi)
     if len(faces) == 0:
         return BoxedSurface(vertices[:0], faces[:0], np.zeros(0))
     code, area = _classify_faces(vertices, faces, lo, hi)
@@ -245,7 +258,9 @@ def sample_surface(surface: BoxedSurface, count: int, seed: int = 0) -> np.ndarr
         return np.zeros((0, 3))
     rng = np.random.default_rng(seed)
     face = np.searchsorted(np.cumsum(surface.areas), rng.random(count) * total, side="right")
-    face = np.minimum(face, len(surface.faces) - 1)
+    # a draw at the very end (the sum and the cumulative sum round apart) is the last face
+    # with an area, never a zero-area piece after it
+    face = np.minimum(face, int(np.flatnonzero(surface.areas > 0)[-1]))
     r = rng.random((count, 2))
     flip = r.sum(axis=1) > 1.0
     r[flip] = 1.0 - r[flip]
@@ -268,6 +283,7 @@ def sample_mesh_in_box(mesh, lo, hi, count: int = 300_000, seed: int = 0) -> np.
 
 
 def _inside(points: np.ndarray, lo, hi) -> np.ndarray:
+    lo, hi = _closed_box(lo, hi)
     return np.all((points >= lo) & (points <= hi), axis=1)
 
 

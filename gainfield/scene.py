@@ -325,7 +325,7 @@ class Scene:
 
         lo, hi = self.evaluation_bounds()
         cut = surface_in_box(self._mesh.vertices, self._mesh.faces, lo, hi)
-        mesh = trimesh.Trimesh(cut.vertices, cut.faces, process=False)
+        mesh = trimesh.Trimesh(cut.vertices.copy(), cut.faces, process=False)  # never a view of ours
         mesh.remove_unreferenced_vertices()
         return mesh
 

@@ -106,13 +106,13 @@ def test_the_fast_box_cut_is_the_surface_crop_mesh_cuts_and_samples_it_as_trimes
     cut = surface_in_box(mesh.vertices, mesh.faces, lo, hi)
     reference = crop_mesh(mesh, lo, hi)
     assert 0.0 < cut.area < mesh.area
-    assert cut.area == pytest.approx(reference.area, rel=1e-12)
+    assert cut.area == pytest.approx(reference.area, rel=1e-7)   # the box closed 1e-9 wider
     assert mesh_area(mesh) == pytest.approx(mesh.area, rel=1e-12)
     # The same surface: each cut face's centroid lies on the reference's cut surface, and
     # the samples spread over the sphere and the plane as their areas inside the box.
     centroids = cut.vertices[cut.faces].mean(axis=1)
     _, dist, _ = trimesh.proximity.closest_point(reference, centroids)
-    assert dist.max() < 1e-9
+    assert dist.max() < 1e-8   # the box closed 1e-9 wider
     pts = sample_surface(cut, 40_000, seed=3)
     assert np.all((pts >= lo - 1e-9) & (pts <= hi + 1e-9))
     on_plane = np.abs(pts[:, 2] - 0.2) < 1e-3
@@ -139,3 +139,9 @@ def test_a_room_whose_walls_lie_on_the_box_faces_is_inside_it():
     s = sample_surface_protocol(room, lo, hi, margin=0.5, count=10_000, seed=0)
     assert s.area_in_box == pytest.approx(24.0) and s.inside.all()
     assert abs(len(s.points) - 10_000) <= 1
+    # A wall a rounding error outside its box face (a room moved or turned) is still inside.
+    nudged = room.copy()
+    nudged.vertices[nudged.vertices[:, 0] > 0, 0] += 1e-12
+    assert surface_in_box(nudged.vertices, nudged.faces, lo, hi).area == pytest.approx(24.0)
+    s = sample_surface_protocol(nudged, lo, hi, margin=0.5, count=10_000, seed=0)
+    assert s.area_in_box == pytest.approx(24.0) and s.inside.all()
