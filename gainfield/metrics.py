@@ -243,9 +243,9 @@ def surface_in_box(vertices, faces, lo, hi) -> BoxedSurface:
 
 def mesh_area(mesh) -> float:
     """The total area of a mesh (m^2), as ``mesh.area`` but in one compiled pass."""
-    if _surface(mesh) is None:
+    if not _has_faces(mesh):
         return 0.0
-    inf = np.full(3, np.inf)
+    inf = np.full(3, np.inf)   # the classifying pass over an unbounded box: its areas only
     return float(_classify_faces(np.ascontiguousarray(mesh.vertices, np.float64),
                                  np.ascontiguousarray(mesh.faces, np.int64), -inf, inf)[1].sum())
 
@@ -269,15 +269,13 @@ def sample_surface(surface: BoxedSurface, count: int, seed: int = 0) -> np.ndarr
     return a + r[:, :1] * (tri[:, 1] - a) + r[:, 1:] * (tri[:, 2] - a)
 
 
-def _surface(mesh) -> BoxedSurface | None:
-    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
-        return None
-    return mesh
+def _has_faces(mesh) -> bool:
+    return mesh is not None and len(getattr(mesh, "faces", [])) > 0
 
 
 def sample_mesh_in_box(mesh, lo, hi, count: int = 300_000, seed: int = 0) -> np.ndarray:
     """Seeded uniform surface samples of ``mesh`` cropped to the box [lo, hi]."""
-    if _surface(mesh) is None:
+    if not _has_faces(mesh):
         return np.zeros((0, 3))
     return sample_surface(surface_in_box(mesh.vertices, mesh.faces, lo, hi), count, seed=seed)
 
@@ -303,7 +301,7 @@ def sample_surface_protocol(mesh, lo, hi, margin: float, density: float | None =
     with ``density=None``, ``count`` points over its area inside [lo, hi])."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     empty = SurfaceSample(np.zeros((0, 3)), np.zeros(0, bool), 0.0)
-    if _surface(mesh) is None:
+    if not _has_faces(mesh):
         return empty
     grown = surface_in_box(mesh.vertices, mesh.faces, lo - margin, hi + margin)
     if len(grown.faces) == 0 or grown.area <= 0:

@@ -267,7 +267,7 @@ def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
             w = _weights(rho.view(R, S), z, norms)
             opacity = w.sum(dim=1)
             depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
-            rgb = torch.zeros(R, 3, dtype=z.dtype, device=z.device) + (1.0 - opacity)[:, None] * background
+            rgb = (1.0 - opacity)[:, None] * background
             return RenderOut(rgb, depth, torch.zeros_like(depth), opacity, w, z)
         w, keep, h, d = _weighted_samples(field, pts.reshape(-1, 3), unit.reshape(-1, 3), z, norms, min_weight)
         rgb, var = field.color_and_variance(h, d)

@@ -476,7 +476,10 @@ def hemisphere_views(center, radius: float, count: int, min_elevation: float = 0
 
 
 def crop_mesh(mesh: trimesh.Trimesh, lo: np.ndarray, hi: np.ndarray) -> trimesh.Trimesh:
-    """The part of ``mesh`` inside the box [lo, hi] (triangles are cut at the box faces)."""
+    """The part of ``mesh`` inside the box [lo, hi] (triangles are cut at the box faces) by
+    trimesh's plane slicing, which drops faces lying in a box face. The evaluation and
+    :meth:`Scene.ground_truth_mesh` cut with :func:`gainfield.metrics.surface_in_box`, which
+    keeps them and is ~15x faster; this stays as the reference its tests compare against."""
     out = mesh
     for axis in range(3):
         for sign, bound in ((1.0, lo[axis]), (-1.0, hi[axis])):
