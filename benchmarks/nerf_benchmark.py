@@ -21,7 +21,7 @@ from gainfield.camera import look_at, view_pose
 from gainfield.evaluation import evenly_spaced
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import depth_l1, psnr
-from gainfield.nerf import Nerf, NerfConfig, config_for_scene, field_box
+from gainfield.nerf import Nerf, config_for_scene, config_overrides, field_box
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
 from gainfield.tsdf import TsdfVolume, depth_image
@@ -75,14 +75,10 @@ def main():
     gts = [renderer.render(X) for X in views]
     guesses = [depth_image(vol, cam, X) for X in views]
 
-    overrides = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        if key not in NerfConfig.__dataclass_fields__:
-            parser.error(f"--set: NerfConfig has no field '{key}'")
-        default = getattr(NerfConfig(), key)
-        overrides[key] = (tuple(type(default[0])(x) for x in value.split(",")) if isinstance(default, tuple)
-                          else type(default)(value))
+    try:
+        overrides = config_overrides(args.set)
+    except ValueError as e:
+        parser.error(f"--set: {e}")
     nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed, **overrides))
     if overrides:
         print("overrides:", overrides)

@@ -1,6 +1,7 @@
 """How much final training a mission's NeRF is worth, on the validation views.
 
     python benchmarks/schedule_benchmark.py RUN [--extra 0 500 1000 2000] [--views 24] [--lr-end 0.1]
+    python benchmarks/schedule_benchmark.py RUN --extra 0 1000 --set w_depth=5
 
 Loads a stored mission (its keyframes and its NeRF after the final training, with the
 optimiser's and generators' states, so training on continues exactly as a longer final
@@ -10,13 +11,20 @@ PSNR (mean +- s.e.m.), SSIM, depth L1, and the fused-depth mesh's Acc / Comp / C
 the ground truth, with the training seconds.  This chooses ``nerf.final_iterations``.
 With ``--lr-end F`` each increment is trained with the learning rates decaying
 geometrically to F times their base (``nerf.final_lr_end``, an annealed final training).
+With ``--set FIELD=VALUE`` the further training runs with those NerfConfig fields changed
+(e.g. a loss weight): against a run without it from the same stored state, a paired
+comparison of the change.
 """
 
 import argparse
+import dataclasses
 import time
+
+import torch
 
 from gainfield.diagrams.evaluate import load_run
 from gainfield.evaluation import Evaluation, evaluate_nerf
+from gainfield.nerf import config_overrides
 
 
 def main():
@@ -26,11 +34,22 @@ def main():
     parser.add_argument("--views", type=int, default=24, help="validation views scored")
     parser.add_argument("--lr-end", type=float, default=1.0,
                         help="each increment's learning rates decay to this factor of their base")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="NerfConfig fields changed for the further training, e.g. w_depth=5")
+    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
+    try:
+        overrides = config_overrides(args.set)
+    except ValueError as e:
+        parser.error(f"--set: {e}")
+    torch.set_num_threads(args.threads)
     s, scene, keyframes, nerf, volume, _ = load_run(args.run)
     ev = Evaluation(scene, keyframes[0].camera(), points=s.evaluation.points, subset=args.views,
                     split="validation")
     base = nerf.iteration
+    if overrides:
+        nerf.cfg = dataclasses.replace(nerf.cfg, **overrides)
+        print("overrides for the further training:", overrides)
     print(f"{args.run}: NeRF at {base} iterations ({s.nerf.final_iterations} of them final), "
           f"{len(keyframes)} keyframes, {len(ev.views)} validation views")
     print(f"{'extra':>6s} {'iters':>6s} {'train s':>7s} {'PSNR':>6s} {'s.e.m.':>6s} {'SSIM':>5s} "

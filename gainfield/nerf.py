@@ -89,6 +89,20 @@ class NerfConfig:
         return torch.device(self.device)
 
 
+def config_overrides(items) -> dict:
+    """``FIELD=VALUE`` strings (a benchmark's ``--set``) as :class:`NerfConfig` overrides,
+    each value typed as its field's default (tuples comma-separated)."""
+    overrides = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in NerfConfig.__dataclass_fields__:
+            raise ValueError(f"'{item}': expected FIELD=VALUE with FIELD one of NerfConfig's fields")
+        default = getattr(NerfConfig(), key)
+        overrides[key] = (tuple(type(default[0])(x) for x in value.split(",")) if isinstance(default, tuple)
+                          else type(default)(value))
+    return overrides
+
+
 def _softplus_inv(y: float) -> float:
     return math.log(math.expm1(y))
 

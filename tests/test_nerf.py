@@ -10,7 +10,7 @@ import trimesh
 from gainfield.camera import CameraModel, look_at, view_pose
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import psnr
-from gainfield.nerf import Nerf, NerfConfig, render_rays, render_variance, sample_depths
+from gainfield.nerf import Nerf, NerfConfig, config_overrides, render_rays, render_variance, sample_depths
 from gainfield.plan import Handle, KeyframeLog
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
@@ -64,6 +64,16 @@ def _nerf_with(box_scene, poses, **kw):
         rgb, depth = r.render(X)
         nerf.add_keyframe(Keyframe(rgb, depth, X, CAM.K, float(k), k))
     return nerf, r
+
+
+def test_config_overrides_type_each_value_as_its_field_and_name_a_bad_one():
+    assert config_overrides(["w_depth=5", "resolutions=64,256", "n_surface=8"]) == {
+        "w_depth": 5.0, "resolutions": (64, 256), "n_surface": 8}
+    assert isinstance(config_overrides(["n_surface=8"])["n_surface"], int)
+    with pytest.raises(ValueError, match="w_dpth=5"):
+        config_overrides(["w_dpth=5"])
+    with pytest.raises(ValueError, match="'w_depth'"):
+        config_overrides(["w_depth"])
 
 
 def test_training_reaches_a_psnr_an_untrained_model_cannot(box_scene):
