@@ -95,7 +95,8 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
         n = s.nerf
         nerf_cfg = config_for_scene(scene, seed=s.seed, rays_per_step=n.rays_per_step,
                                     resolutions=tuple(n.resolutions), channels=n.channels,
-                                    uncertainty_rays=n.uncertainty_rays, device=s.device)
+                                    uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth,
+                                    device=s.device)
         box = field_box(scene)
         trainer = builder.AddSystem(NerfTrainer(lambda: Nerf(*box, nerf_cfg), n.period, n.iterations))
         trainer.set_name("nerf_trainer")

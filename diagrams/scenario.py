@@ -43,6 +43,11 @@ class ScenarioNerfConfig:
     # every seed (C.R. -0.015 to -0.040, Acc +0.06 to +0.29 cm); see the README.
     final_lr_end: float = 1.0
     final_lr_decay_fraction: float = 1.0
+    # Weight of the depth loss |D^ - D| / far (NerfConfig.w_depth).  Chosen on validation
+    # views (40 a scene, paired; V6 seed 0, whole missions, 2026-12-17): 0.5 -> 5 gave cabin
+    # PSNR -0.02 +- 0.47 dB (no change), depth L1 -1.5 +- 0.7 cm, and childroom +2.3 +- 1.0 dB,
+    # depth L1 -16 +- 8 cm; at 0.5 the depth term was small beside the colour loss (a Gaussian NLL).
+    w_depth: float = 5.0
     rays_per_step: int = 1024
     resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
     channels: int = 8
@@ -220,6 +225,7 @@ RULES = [
     ("nerf.final_iterations", _non_negative, ">= 0", -5),
     ("nerf.final_lr_end", lambda x: 0 < x <= 1, "in (0, 1] (1: no decay)", 0.0),
     ("nerf.final_lr_decay_fraction", lambda x: 0 < x <= 1, "in (0, 1]", 1.5),
+    ("nerf.w_depth", _non_negative, ">= 0", -1.0),
     ("nerf.rays_per_step", _positive, "> 0", 0),
     ("nerf.resolutions", lambda x: len(x) > 0 and all(r > 0 for r in x), "a non-empty list of positive ints", []),
     ("nerf.channels", _positive, "> 0", 0),

@@ -61,7 +61,7 @@ class NerfConfig:
     rays_per_step: int = 1024
     lr_planes: float = 2e-2
     lr_mlp: float = 2e-3
-    w_depth: float = 0.5
+    w_depth: float = 5.0         # chosen on validation views (diagrams/scenario.py's w_depth)
     w_free: float = 0.1
     w_tv: float = 0.0            # total variation of the planes (smooths unseen space)
     mse_warmup: int = 300
