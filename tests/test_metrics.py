@@ -94,7 +94,7 @@ def test_ground_truth_against_a_second_sample_reads_the_sampling_floor(cabin):
 
 
 def test_the_fast_box_cut_is_the_surface_crop_mesh_cuts_and_samples_it_as_trimesh_does():
-    from gainfield.metrics import mesh_area, sample_surface, surface_in_box
+    from gainfield.metrics import _closed_box, mesh_area, sample_surface, surface_in_box
     from gainfield.scene import crop_mesh
 
     # A sphere and a plane crossing every face of the box, and triangles wholly outside it.
@@ -104,15 +104,17 @@ def test_the_fast_box_cut_is_the_surface_crop_mesh_cuts_and_samples_it_as_trimes
     mesh = trimesh.util.concatenate([sphere, plane, far])
     lo, hi = np.array([-0.7, -0.8, -0.6]), np.array([0.6, 0.9, 0.5])
     cut = surface_in_box(mesh.vertices, mesh.faces, lo, hi)
-    reference = crop_mesh(mesh, lo, hi)
+    # against trimesh's slicing of the box the cut closes (1e-9 wider): the same area to 1e-10
+    # (the two round the vertices within that tolerance of a plane differently)
+    reference = crop_mesh(mesh, *_closed_box(lo, hi))
     assert 0.0 < cut.area < mesh.area
-    assert cut.area == pytest.approx(reference.area, rel=1e-7)   # the box closed 1e-9 wider
+    assert cut.area == pytest.approx(reference.area, rel=1e-10)
     assert mesh_area(mesh) == pytest.approx(mesh.area, rel=1e-12)
     # The same surface: each cut face's centroid lies on the reference's cut surface, and
     # the samples spread over the sphere and the plane as their areas inside the box.
     centroids = cut.vertices[cut.faces].mean(axis=1)
     _, dist, _ = trimesh.proximity.closest_point(reference, centroids)
-    assert dist.max() < 1e-8   # the box closed 1e-9 wider
+    assert dist.max() < 2e-9   # a vertex may move by the closing tolerance (1e-9 here)
     pts = sample_surface(cut, 40_000, seed=3)
     assert np.all((pts >= lo - 1e-9) & (pts <= hi + 1e-9))
     on_plane = np.abs(pts[:, 2] - 0.2) < 1e-3
