@@ -26,6 +26,9 @@ from gainfield.diagrams.evaluate import load_run
 from gainfield.evaluation import Evaluation, evaluate_nerf
 from gainfield.nerf import config_overrides
 
+# NerfConfig fields that the stored model was built with: no further training can change them.
+BUILT_FIELDS = {"resolutions", "channels", "hidden", "init_density", "init_variance", "seed", "device"}
+
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -42,6 +45,10 @@ def main():
         overrides = config_overrides(args.set)
     except ValueError as e:
         parser.error(f"--set: {e}")
+    built = sorted(set(overrides) & BUILT_FIELDS)
+    if built:
+        parser.error(f"--set: {', '.join(built)} shape the stored model and cannot change for its "
+                     "further training (train a new model with nerf_benchmark.py --set instead)")
     torch.set_num_threads(args.threads)
     s, scene, keyframes, nerf, volume, _ = load_run(args.run)
     ev = Evaluation(scene, keyframes[0].camera(), points=s.evaluation.points, subset=args.views,
