@@ -3,10 +3,14 @@ wall time, ms per training step, ms per uncertainty query.
 
     python benchmarks/nerf_benchmark.py [--budget 300] [--views 8] [--threads 2]
     python benchmarks/nerf_benchmark.py --iterations 1750 4250 [--final-lr-end 0.1] [--set w_tv=1e-3]
+    python benchmarks/nerf_benchmark.py --run RUN --iterations 1900 4400 --surface [--set ...]
 
 The keyframes are rendered by the project around the building (two rings, 14 azimuths);
 held-out views are evenly spread validation views of the scene (never its test views); at query time the NeRF samples
-around the depth the coarse TSDF (fused from the same keyframes) predicts.  Goals on 2
+around the depth the coarse TSDF (fused from the same keyframes) predicts.  With ``--run RUN`` a fresh model
+(the mission's NeRF settings, then ``--set``) trains on a stored mission's keyframes of
+any scene instead: a paired screen of a setting that must be built into the model
+(resolutions, focus_share), which ``schedule_benchmark.py`` cannot change.  Goals on 2
 cores: step <= 60 ms, one view's uncertainty <= 30 ms, PSNR >= 25 dB within 300 s.
 """
 
@@ -57,34 +61,60 @@ def main():
                              "decaying to this factor of their base (an annealed final training)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="NerfConfig overrides, e.g. w_depth=5 resolutions=64,256")
+    parser.add_argument("--run", default=None,
+                        help="train on this stored mission's keyframes (its scene and NeRF settings) "
+                             "instead of the cabin's two rings")
+    parser.add_argument("--surface", action="store_true",
+                        help="after the last checkpoint, also score the NeRF's fused-depth mesh "
+                             "(Acc / Comp / C.R. against the ground truth, as a mission's evaluation)")
+    parser.add_argument("--json", default=None, metavar="FILE",
+                        help="write the last checkpoint's per-view PSNR and depth L1 (and the surface "
+                             "figures) there: two settings' files pair view by view")
     args = parser.parse_args()
     if args.final_lr_end != 1.0 and not args.iterations:
         parser.error("--final-lr-end needs --iterations (it anneals the last iteration segment)")
     torch.set_num_threads(args.threads)
-    scene = load_scene("cabin")
-    cam = scene.camera_model()
-    renderer = GroundTruthRenderer(scene)
-    kfs = keyframes_around(scene, renderer)
-    p = scene.config.planning
-    lo, hi = scene.flight_bounds()
-    vol = TsdfVolume(lo - [0, 0, 0.6], hi, p.l_res, p.truncation, p.d_n, p.d_f)
-    for kf in kfs:
-        vol.integrate(kf.depth, cam, kf.X_WC)
+    try:
+        overrides = config_overrides(args.set)
+    except ValueError as e:
+        parser.error(f"--set: {e}")
+    if args.run:
+        from gainfield.diagrams.evaluate import EvaluateError, load_run
+
+        try:
+            s, scene, kfs, _, vol, _ = load_run(args.run)
+        except EvaluateError as e:
+            parser.error(f"--run: {e}")
+        cam = kfs[0].camera()
+        renderer = GroundTruthRenderer(scene, cam)
+        n = s.nerf
+        mission = dict(rays_per_step=n.rays_per_step, resolutions=tuple(n.resolutions), channels=n.channels,
+                       uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth, w_tv=n.w_tv,
+                       focus_share=n.focus_share, device="cpu")
+        cfg = config_for_scene(scene, seed=args.seed, **{**mission, **overrides})
+    else:
+        scene = load_scene("cabin")
+        cam = scene.camera_model()
+        renderer = GroundTruthRenderer(scene)
+        kfs = keyframes_around(scene, renderer)
+        p = scene.config.planning
+        lo, hi = scene.flight_bounds()
+        vol = TsdfVolume(lo - [0, 0, 0.6], hi, p.l_res, p.truncation, p.d_n, p.d_f)
+        for kf in kfs:
+            vol.integrate(kf.depth, cam, kf.X_WC)
+        cfg = config_for_scene(scene, seed=args.seed, **overrides)
     validation = scene.heldout_views("validation")  # never the test views: this tunes defaults
     views = [validation[i] for i in evenly_spaced(len(validation), args.views)]
     gts = [renderer.render(X) for X in views]
     guesses = [depth_image(vol, cam, X) for X in views]
 
-    try:
-        overrides = config_overrides(args.set)
-    except ValueError as e:
-        parser.error(f"--set: {e}")
-    nerf = Nerf(*field_box(scene), config_for_scene(scene, seed=args.seed, **overrides))
+    nerf = Nerf(*field_box(scene), cfg)
     if overrides:
         print("overrides:", overrides)
     for kf in kfs:
         nerf.add_keyframe(kf)
-    print(f"cabin, {len(kfs)} keyframes, {len(views)} validation views, torch threads {args.threads}")
+    print(f"{scene.name}{' (' + args.run + ')' if args.run else ''}, {len(kfs)} keyframes, "
+          f"{len(views)} validation views, torch threads {args.threads}")
     print(f"{'train s':>8s} {'iters':>6s} {'PSNR dB':>8s} {'+-sem':>6s} {'depth L1 cm':>11s} {'ms/step':>8s}")
     checkpoints = args.checkpoints or [c for c in (15, 30, 60, 120, 300, 600) if c <= args.budget] or [args.budget]
     trained = 0.0
@@ -106,7 +136,20 @@ def main():
             ps.append(psnr(out["rgb"], rgb))
             dl.append(depth_l1(out["depth"], depth))
         sem = np.std(ps, ddof=1) / math.sqrt(len(ps)) if len(ps) > 1 else float("nan")
-        print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {sem:6.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}")
+        print(f"{trained:8.0f} {nerf.iteration:6d} {np.mean(ps):8.2f} {sem:6.2f} {100 * np.mean(dl):11.1f} {ms:8.1f}",
+              flush=True)
+    record = {"overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},
+              "iteration": nerf.iteration, "psnr": [float(x) for x in ps],
+              "depth_l1_cm": [100.0 * float(x) for x in dl]}
+    if args.surface:
+        from gainfield.evaluation import nerf_mesh
+        from gainfield.metrics import SurfaceEvaluator
+
+        t = time.perf_counter()
+        surface = SurfaceEvaluator(scene, count=300_000, seed=0).score(nerf_mesh(nerf, scene, vol, kfs)).as_dict()
+        record["surface"] = surface
+        print("fused-depth mesh: " + ", ".join(f"{k} {v:.3f}" for k, v in surface.items()
+                                               if isinstance(v, float)) + f" ({time.perf_counter() - t:.0f} s)")
     t = time.perf_counter()
     for X, g in zip(views[:4], guesses):
         nerf.render(cam, X, depth_guess=g)
@@ -122,6 +165,11 @@ def main():
     hundred = 1000 * (time.perf_counter() - t)
     print(f"uncertainty query (1000 rays): {one:.1f} ms for one view, {hundred:.0f} ms for 100 views batched")
     print(f"skipped (non-finite) steps: {nerf.skipped_steps}")
+    if args.json:
+        import json
+
+        with open(args.json, "w") as f:
+            json.dump(record, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,8 @@ from gainfield.evaluation import Evaluation, evaluate_nerf
 from gainfield.nerf import config_overrides
 
 # NerfConfig fields that the stored model was built with: no further training can change them.
-BUILT_FIELDS = {"resolutions", "channels", "hidden", "init_density", "init_variance", "seed", "device"}
+BUILT_FIELDS = {"resolutions", "channels", "hidden", "init_density", "init_variance", "seed", "device",
+                "focus_share", "focus_lo", "focus_hi"}
 
 
 def main():

@@ -96,7 +96,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
         nerf_cfg = config_for_scene(scene, seed=s.seed, rays_per_step=n.rays_per_step,
                                     resolutions=tuple(n.resolutions), channels=n.channels,
                                     uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth,
-                                    device=s.device)
+                                    w_tv=n.w_tv, focus_share=n.focus_share, device=s.device)
         box = field_box(scene)
         trainer = builder.AddSystem(NerfTrainer(lambda: Nerf(*box, nerf_cfg), n.period, n.iterations))
         trainer.set_name("nerf_trainer")

@@ -48,10 +48,18 @@ class ScenarioNerfConfig:
     # PSNR -0.02 +- 0.47 dB (no change), depth L1 -1.5 +- 0.7 cm, and childroom +2.3 +- 1.0 dB,
     # depth L1 -16 +- 8 cm; at 0.5 the depth term was small beside the colour loss (a Gaussian NLL).
     w_depth: float = 5.0
+    # Weight of the planes' total variation (NerfConfig.w_tv; 0: none).  Chosen on validation
+    # views (benchmarks/nerf_benchmark.py --iterations 1900 4400 --views 24, the cabin's 28
+    # ring keyframes, paired): 0 / 1e-3 / 1e-2 / 0.1 / 1 gave 24.83 / 25.42 / 26.39 / 26.69 /
+    # 26.50 dB (0.1: +1.86 +- 0.60 over none), depth L1 4.28 / 4.01 / 3.52 / 3.45 / 3.42 cm.
+    w_tv: float = 0.1
     rays_per_step: int = 1024
     resolutions: typing.List[int] = dataclasses.field(default_factory=lambda: [128, 512])
     channels: int = 8
     uncertainty_rays: int = 1000
+    # The planes' share of each axis given to the evaluation box grown by its margin
+    # (NerfConfig.focus_share; 0: uniform planes over the field's box).
+    focus_share: float = 0.0
 
 
 @dataclasses.dataclass
@@ -226,10 +234,12 @@ RULES = [
     ("nerf.final_lr_end", lambda x: 0 < x <= 1, "in (0, 1] (1: no decay)", 0.0),
     ("nerf.final_lr_decay_fraction", lambda x: 0 < x <= 1, "in (0, 1]", 1.5),
     ("nerf.w_depth", _non_negative, ">= 0", -1.0),
+    ("nerf.w_tv", _non_negative, ">= 0", -1e-3),
     ("nerf.rays_per_step", _positive, "> 0", 0),
     ("nerf.resolutions", lambda x: len(x) > 0 and all(r > 0 for r in x), "a non-empty list of positive ints", []),
     ("nerf.channels", _positive, "> 0", 0),
     ("nerf.uncertainty_rays", _positive, "> 0", 0),
+    ("nerf.focus_share", lambda x: 0 <= x < 1, "in [0, 1) (0: uniform planes)", 1.0),
     ("planner.n_loc", _positive, "> 0 candidate locations", 0),
     ("planner.top_k", _positive, "> 0", 0),
     ("planner.filter_rays", _positive, "> 0", 0),

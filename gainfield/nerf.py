@@ -63,7 +63,7 @@ class NerfConfig:
     lr_mlp: float = 2e-3
     w_depth: float = 5.0         # chosen on validation views (diagrams/scenario.py's w_depth)
     w_free: float = 0.1
-    w_tv: float = 0.0            # total variation of the planes (smooths unseen space)
+    w_tv: float = 0.1            # total variation of the planes (diagrams/scenario.py's w_tv)
     mse_warmup: int = 300
     init_density: float = 0.5    # per metre, "fog" where nothing was seen
     init_variance: float = 0.3
@@ -79,6 +79,14 @@ class NerfConfig:
     render_min_weight: float = 1e-4
     occupancy_voxel: float = 0.0  # >0: render-time depth search on a density grid of this spacing
     occupancy_samples: int = 192  # grid reads a ray in that search
+    # The planes' share of each axis given to the focus box (the evaluation box grown by its
+    # margin: config_for_scene), the rest to the field's box around it (0: uniform planes).
+    # A per-axis piecewise-linear warp of the plane coordinates, a scene contraction that
+    # keeps the tri-plane's axes (mip-NeRF 360 contracts radially); an axis whose focus part
+    # already has that share stays uniform.
+    focus_share: float = 0.0
+    focus_lo: tuple = ()
+    focus_hi: tuple = ()
     background: tuple = (0.8, 0.9, 1.0)
     seed: int = 0
     device: str = "auto"
@@ -98,8 +106,8 @@ def config_overrides(items) -> dict:
         if not sep or key not in NerfConfig.__dataclass_fields__:
             raise ValueError(f"'{item}': expected FIELD=VALUE with FIELD one of NerfConfig's fields")
         default = getattr(NerfConfig(), key)
-        overrides[key] = (tuple(type(default[0])(x) for x in value.split(",")) if isinstance(default, tuple)
-                          else type(default)(value))
+        overrides[key] = (tuple((type(default[0]) if default else float)(x) for x in value.split(","))
+                          if isinstance(default, tuple) else type(default)(value))
     return overrides
 
 
@@ -133,11 +141,47 @@ class TriPlaneField(nn.Module):
             self.density_head.bias.fill_(_softplus_inv(cfg.init_density))
             self.color_head.bias[3] = _softplus_inv(cfg.init_variance)
         self.min_variance = cfg.min_variance
+        self.warped = False
+        if cfg.focus_share > 0 and len(cfg.focus_lo) == 3 and len(cfg.focus_hi) == 3:
+            self._init_focus(cfg)
+
+    def _init_focus(self, cfg: NerfConfig):
+        lo, hi = self.lo.double(), self.hi.double()
+        a = (2.0 * (torch.tensor(cfg.focus_lo, dtype=torch.float64) - lo) / (hi - lo) - 1.0).clamp(-1, 1)
+        b = (2.0 * (torch.tensor(cfg.focus_hi, dtype=torch.float64) - lo) / (hi - lo) - 1.0).clamp(-1, 1)
+        if not bool((b > a).all()):
+            raise ValueError(f"NerfConfig focus box {cfg.focus_lo} - {cfg.focus_hi} must be non-empty "
+                             f"and overlap the field's box {lo.tolist()} - {hi.tolist()}")
+        share = torch.maximum(torch.full_like(a, float(cfg.focus_share)), (b - a) / 2.0).clamp(max=1.0)
+        if bool((share <= (b - a) / 2.0).all()):
+            return                                    # every axis uniform: no warp at all
+        outer = (a + 1.0) + (1.0 - b)                 # > 0 wherever share < 1
+        ta = torch.where(outer > 0, -1.0 + 2.0 * (1.0 - share) * (a + 1.0) / outer.clamp(min=1e-12), a)
+        tb = ta + 2.0 * share
+        s0 = torch.where(a > -1.0, (ta + 1.0) / (a + 1.0).clamp(min=1e-12), torch.ones_like(a))
+        s2 = torch.where(b < 1.0, (1.0 - tb) / (1.0 - b).clamp(min=1e-12), torch.ones_like(b))
+        s1 = (tb - ta) / (b - a)
+        for name, t in dict(focus_a=a, focus_b=b, focus_ta=ta, focus_tb=tb,
+                            focus_s0=s0, focus_s1=s1, focus_s2=s2).items():
+            self.register_buffer(name, t.float())
+        self.warped = True
 
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return 2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0
 
+    def plane_coords(self, xn: torch.Tensor) -> torch.Tensor:
+        """The planes' coordinates of normalised points: themselves, or with a focus box
+        the warp that gives it ``focus_share`` of each axis (continuous and monotone,
+        [-1, 1] onto itself, linear in each of the three pieces)."""
+        if not self.warped:
+            return xn
+        mid = self.focus_ta + (xn - self.focus_a) * self.focus_s1
+        below = (xn + 1.0) * self.focus_s0 - 1.0
+        above = self.focus_tb + (xn - self.focus_b) * self.focus_s2
+        return torch.where(xn < self.focus_a, below, torch.where(xn > self.focus_b, above, mid))
+
     def features(self, xn: torch.Tensor) -> torch.Tensor:
+        xn = self.plane_coords(xn)
         if not torch.is_grad_enabled() and len(xn) >= 65536:
             # Queries: one grid_sample per level over its three planes stacked (the same
             # sums, a third less time; the stacking copy pays off only on big batches).
@@ -257,6 +301,41 @@ def _weights(rho: torch.Tensor, z: torch.Tensor, norms: torch.Tensor) -> torch.T
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=1),
                           dim=1)[:, :-1]
     return alpha * trans
+
+
+@torch.no_grad()
+def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> float:
+    """Adds ``weight`` x the gradient of the planes' total variation to their ``.grad`` and
+    returns the total variation: for each plane (1, C, H, W) the mean squared difference of
+    neighbouring texels along H plus that along W, summed over the planes.  What autograd
+    computes for that sum (the tests compare them), without its graph: one difference
+    tensor a plane and axis instead of the squares' and the means' forward and backward
+    temporaries over the 6.3 M texels of the fine planes (a step 2x slower with autograd);
+    on the CPU one compiled pass a plane (:mod:`gainfield.plane_tv`), elsewhere torch's ops."""
+    total = 0.0
+    for plane in planes:
+        if plane.grad is None:
+            plane.grad = torch.zeros_like(plane)
+        _, _, h, w = plane.shape
+        if compiled is not False and (plane.device.type == "cpu" and plane.dtype == torch.float32
+                                      and plane.is_contiguous() and plane.grad.is_contiguous()):
+            from gainfield.plane_tv import tv_gradient
+
+            ny, nx = max(1, plane.shape[1] * (h - 1) * w), max(1, plane.shape[1] * h * (w - 1))
+            sums = tv_gradient(plane.detach().numpy()[0], plane.grad.numpy()[0], weight / ny, weight / nx)
+            total += float(sums[:, 0].sum()) / ny + float(sums[:, 1].sum()) / nx
+            continue
+        for dim in (2, 3):
+            n = plane.size(dim)
+            if n < 2:
+                continue
+            diff = plane.narrow(dim, 1, n - 1) - plane.narrow(dim, 0, n - 1)
+            flat = diff.reshape(-1)
+            total += float(torch.dot(flat, flat)) / flat.numel()
+            diff.mul_(2.0 * weight / flat.numel())
+            plane.grad.narrow(dim, 1, n - 1).add_(diff)
+            plane.grad.narrow(dim, 0, n - 1).sub_(diff)
+    return total
 
 
 def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
@@ -417,10 +496,6 @@ class Nerf:
         if (~valid).any():
             free_loss = free_loss + out.opacity[~valid].mean()
         loss = color_loss + cfg.w_depth * depth_loss + cfg.w_free * free_loss
-        if cfg.w_tv > 0:
-            tv = sum(((pl[:, :, 1:, :] - pl[:, :, :-1, :]) ** 2).mean()
-                     + ((pl[:, :, :, 1:] - pl[:, :, :, :-1]) ** 2).mean() for pl in self.field.planes)
-            loss = loss + cfg.w_tv * tv
         value = float(loss.detach())
         if not math.isfinite(value):
             self.skipped_steps += 1
@@ -428,6 +503,8 @@ class Nerf:
             return value
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if cfg.w_tv > 0:   # finite planes (a non-finite step never updates them): a finite TV
+            value += cfg.w_tv * add_tv_gradient(self.field.planes, cfg.w_tv)
         self.optimizer.step()
         self.iteration += 1
         self.version += 1
@@ -704,6 +781,9 @@ class Nerf:
         cfg_dict = state["config"]
         cfg_dict["resolutions"] = tuple(cfg_dict["resolutions"])
         cfg_dict["background"] = tuple(cfg_dict["background"])
+        for key in ("focus_lo", "focus_hi"):
+            if key in cfg_dict:
+                cfg_dict[key] = tuple(cfg_dict[key])
         nerf = Nerf(lo, hi, NerfConfig(**cfg_dict))
         nerf.field.load_state_dict(state["field"])
         nerf.optimizer.load_state_dict(state["optimizer"])
@@ -735,8 +815,14 @@ def config_for_scene(scene, **overrides) -> NerfConfig:
     # render-time depth search grid: 0.4 voxel of the coarse TSDF (4 cm for the cabin,
     # chosen on validation views: +1.0 dB over 48 direct queries), at most ~16 M nodes
     occupancy = max(0.4 * p.l_res, float(np.prod(hi - lo) / 16e6) ** (1.0 / 3.0))
+    from gainfield.metrics import evaluation_margin
+
+    elo, ehi = scene.evaluation_bounds()
+    margin = evaluation_margin(elo, ehi)
     base = dict(near=min(0.1 * s, p.d_n), far=max(p.d_f, scene.config.camera.depth_max * 0.8),
                 surface_band=0.2 * s, background=tuple(scene.config.background_rgb),
-                occupancy_voxel=occupancy)
+                occupancy_voxel=occupancy,
+                focus_lo=tuple(float(v) for v in np.asarray(elo, float) - margin),
+                focus_hi=tuple(float(v) for v in np.asarray(ehi, float) + margin))
     base.update(overrides)
     return NerfConfig(**base)

@@ -10,7 +10,8 @@ import trimesh
 from gainfield.camera import CameraModel, look_at, view_pose
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import psnr
-from gainfield.nerf import Nerf, NerfConfig, config_overrides, render_rays, render_variance, sample_depths
+from gainfield.nerf import (Nerf, NerfConfig, add_tv_gradient, config_overrides, render_rays, render_variance,
+                            sample_depths)
 from gainfield.plan import Handle, KeyframeLog
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
@@ -70,6 +71,7 @@ def test_config_overrides_type_each_value_as_its_field_and_name_a_bad_one():
     assert config_overrides(["w_depth=5", "resolutions=64,256", "n_surface=8"]) == {
         "w_depth": 5.0, "resolutions": (64, 256), "n_surface": 8}
     assert isinstance(config_overrides(["n_surface=8"])["n_surface"], int)
+    assert config_overrides(["focus_lo=-1,-2.5,0"]) == {"focus_lo": (-1.0, -2.5, 0.0)}  # empty default
     with pytest.raises(ValueError, match="w_dpth=5"):
         config_overrides(["w_dpth=5"])
     with pytest.raises(ValueError, match="'w_depth'"):
@@ -255,6 +257,72 @@ def test_query_features_equal_the_training_features(box_scene):
             query_path = nerf.field.features(xn)
         assert torch.allclose(query_path, train_path, atol=1e-6)
         nerf.train(3)
+
+
+def test_focus_warp_gives_the_focus_box_its_share_of_each_axis_continuously():
+    from gainfield.nerf import TriPlaneField
+
+    lo, hi = np.array([-6.0, -6.0, -1.0]), np.array([6.0, 6.0, 5.0])
+    cfg = _cfg(focus_share=0.7, focus_lo=(-2.0, -3.0, -1.0), focus_hi=(2.0, 1.0, 4.0))
+    f = TriPlaneField(lo, hi, cfg, torch.Generator().manual_seed(0))
+    x = torch.linspace(-1.0, 1.0, 20001)[:, None].expand(-1, 3).contiguous()
+    t = f.plane_coords(x)
+    assert torch.allclose(t[0], torch.full((3,), -1.0)) and torch.allclose(t[-1], torch.ones(3))
+    assert (t[1:] >= t[:-1]).all()                         # monotone
+    for kink in (f.focus_a, f.focus_b):                   # continuous: no jump at the kinks
+        near = torch.stack([kink - 1e-5, kink + 1e-5])
+        assert (f.plane_coords(near)[1] - f.plane_coords(near)[0]).abs().max() < 1e-4
+    # x: the focus box (4 of 12 m) takes 70% of the plane; y the same from an off-centre box;
+    # z: its focus part (5 of 6 m, from the box's floor) already has more than 70%: uniform.
+    ends = f.plane_coords(f.normalise(torch.tensor([[-2.0, -3.0, -1.0], [2.0, 1.0, 4.0]])))
+    share = (ends[1] - ends[0]) / 2.0
+    assert torch.allclose(share[:2], torch.tensor([0.7, 0.7]), atol=1e-6)
+    z = f.normalise(torch.tensor([[0.0, 0.0, 0.3]]))[:, 2]
+    assert torch.allclose(f.plane_coords(torch.tensor([[0.0, 0.0, float(z)]]))[0, 2], z, atol=1e-6)
+    # Without a share (the default) the coordinates are the normalised ones, bit for bit.
+    plain = TriPlaneField(lo, hi, _cfg(focus_lo=cfg.focus_lo, focus_hi=cfg.focus_hi),
+                          torch.Generator().manual_seed(0))
+    assert plain.plane_coords(x) is x
+    # A focus box that already has the share on every axis (a room filling its field): no warp.
+    assert not TriPlaneField(lo, hi, _cfg(focus_share=0.7, focus_lo=(-5.0, -5.0, -1.0), focus_hi=(5.0, 5.0, 5.0)),
+                             torch.Generator().manual_seed(0)).warped
+    with pytest.raises(ValueError, match="focus box"):
+        TriPlaneField(lo, hi, _cfg(focus_share=0.7, focus_lo=(7.0, 0.0, 0.0), focus_hi=(8.0, 1.0, 1.0)),
+                      torch.Generator().manual_seed(0))
+
+
+def test_a_focused_field_trains_saves_and_loads_with_its_warp(box_scene, tmp_path):
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=3, focus_share=0.6,
+                         focus_lo=(-0.6, -0.6, -0.6), focus_hi=(0.6, 0.6, 0.6))
+    assert nerf.field.warped
+    losses = nerf.train(20)
+    assert len(losses) == 20 and np.isfinite(losses).all()
+    nerf.save(tmp_path / "m")
+    back = Nerf.load(tmp_path / "m", BOX_LO, BOX_HI)
+    assert back.field.warped and back.cfg.focus_lo == (-0.6, -0.6, -0.6)
+    X = _views(0.3, 0.0, 1)[0]
+    assert np.array_equal(nerf.render(CAM, X)["rgb"], back.render(CAM, X)["rgb"])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_tv_gradient_is_autograds_gradient_of_the_total_variation(compiled):
+    g = torch.Generator().manual_seed(0)
+    planes = [torch.nn.Parameter(torch.randn(1, 3, h, w, generator=g)) for h, w in ((5, 7), (16, 16))]
+    data = [torch.randn(p.shape, generator=g) for p in planes]
+    weight = 0.3
+    tv = sum(((p[:, :, 1:, :] - p[:, :, :-1, :]) ** 2).mean() + ((p[:, :, :, 1:] - p[:, :, :, :-1]) ** 2).mean()
+             for p in planes)
+    (sum((p * d).sum() for p, d in zip(planes, data)) + weight * tv).backward()
+    expected = [p.grad.clone() for p in planes]
+    for p, d in zip(planes, data):
+        p.grad = d.clone()              # the data term's gradient, then the TV's added to it
+    value = add_tv_gradient(planes, weight, compiled=compiled)
+    assert value == pytest.approx(float(tv.detach()), rel=1e-6)
+    for p, e in zip(planes, expected):
+        assert torch.allclose(p.grad, e, atol=1e-6)
+    fresh = torch.nn.Parameter(planes[0].detach().clone())   # no gradient yet: the TV's alone
+    add_tv_gradient([fresh], weight, compiled=compiled)
+    assert torch.allclose(fresh.grad, expected[0] - data[0], atol=1e-6)
 
 
 def test_non_finite_loss_is_skipped_and_model_untouched(box_scene):
