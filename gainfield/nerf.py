@@ -28,7 +28,14 @@ Losses per ray r (weights are parameters of :class:`NerfConfig`):
   the large early errors;
 - depth: |D^_r - D_r| / far on rays with a return;
 - free space: sum of the render weights in front of the sensed surface (more than
-  ``surface_band`` before it) and, on rays with no return, the total opacity.
+  ``surface_band`` before it) and, on rays with no return, the total opacity;
+- total variation of the planes: for each, the mean squared difference of neighbouring
+  texels along both axes (``w_tv``; its gradient is added after the backward pass,
+  :func:`add_tv_gradient`).  Adam scales each texel's step by its own gradients' running
+  size, so texels that no ray has read move towards their neighbours at nearly the full
+  rate, whatever the weight, while those the data keeps reading move little: the term
+  fills the unseen parts of the planes smoothly instead of leaving their initial noise
+  (the weight, chosen on validation views, sets how much it smooths the seen parts).
 
 Deterministic on the CPU for a given seed (one torch generator and one numpy generator).
 """
@@ -83,7 +90,9 @@ class NerfConfig:
     # margin: config_for_scene), the rest to the field's box around it (0: uniform planes).
     # A per-axis piecewise-linear warp of the plane coordinates, a scene contraction that
     # keeps the tri-plane's axes (mip-NeRF 360 contracts radially); an axis whose focus part
-    # already has that share stays uniform.
+    # already has that share stays uniform.  Off: 0.7 on the cabin's ring benchmark (x and y
+    # texels 1.76x finer on the cabin) gave +0.00 +- 0.24 dB and C.R. 0.345 vs 0.352 on 24
+    # validation views at 4400 iterations (+0.33 dB at 1900: finer planes overfit sooner).
     focus_share: float = 0.0
     focus_lo: tuple = ()
     focus_hi: tuple = ()

@@ -212,14 +212,19 @@ def test_planning_variance_render_matches_the_full_render(box_scene):
 def test_query_render_skipping_light_samples_matches_the_full_render(box_scene):
     """render_rays with min_weight (the query renders) runs the colour branch only at
     samples above it: depth, opacity and weights are exact, each ray's colour is off by at
-    most S * min_weight, and at a threshold below every weight it is the full render."""
+    most S * min_weight, and at a threshold below every weight it is the full render.
+    "Exact" to float32 rounding: the shortcut's trunk multiplies only the points inside the
+    box, and a matrix product over another number of rows may round a density one ulp
+    differently (measured: 9 of 14400 weights, by at most 4.5e-8), four orders of magnitude
+    under what skipping a sample would change."""
     nerf, o, d, z = _trained_query_rays(box_scene)
     with torch.no_grad():
         full = render_rays(nerf.field, o, d, z, nerf.background, True)
         cheap = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-3)
         tiny = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=1e-30)
     assert (full.weights < 1e-3).any() and (full.weights > 1e-3).any()   # both paths exercised
-    assert torch.equal(cheap.weights, full.weights) and torch.equal(cheap.opacity, full.opacity)
+    assert torch.allclose(cheap.weights, full.weights, rtol=0, atol=2e-7)
+    assert torch.allclose(cheap.opacity, full.opacity, rtol=0, atol=2e-6)
     assert torch.allclose(cheap.depth, full.depth, rtol=1e-6, atol=1e-6)
     bound = z.shape[1] * 1e-3
     err = (cheap.rgb - full.rgb).abs().max()
@@ -464,3 +469,4 @@ def test_density_mesh_is_the_iso_surface_of_a_known_field():
         == pytest.approx(0.5, abs=0.005)
     nerf.field.density = lambda x: torch.full((len(x),), 5.0)
     assert len(nerf.mesh(BOX_LO, BOX_HI, 0.05).faces) == 0
+
