@@ -92,7 +92,8 @@ class NerfConfig:
     # keeps the tri-plane's axes (mip-NeRF 360 contracts radially); an axis whose focus part
     # already has that share stays uniform.  Off: 0.7 on the cabin's ring benchmark (x and y
     # texels 1.76x finer on the cabin) gave +0.00 +- 0.24 dB and C.R. 0.345 vs 0.352 on 24
-    # validation views at 4400 iterations (+0.33 dB at 1900: finer planes overfit sooner).
+    # validation views at 4400 iterations (+0.33 dB at 1900: finer planes overfit sooner);
+    # with w_tv 0.1, +0.02 +- 0.31 dB against w_tv alone.
     focus_share: float = 0.0
     focus_lo: tuple = ()
     focus_hi: tuple = ()
