@@ -87,11 +87,9 @@ def main():
             parser.error(f"--run: {e}")
         cam = kfs[0].camera()
         renderer = GroundTruthRenderer(scene, cam)
-        n = s.nerf
-        mission = dict(rays_per_step=n.rays_per_step, resolutions=tuple(n.resolutions), channels=n.channels,
-                       uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth, w_tv=n.w_tv,
-                       focus_share=n.focus_share, device="cpu")
-        cfg = config_for_scene(scene, seed=args.seed, **{**mission, **overrides})
+        from gainfield.diagrams.mission import mission_nerf_config
+
+        cfg = mission_nerf_config(s, scene, **{"seed": args.seed, "device": "cpu", **overrides})
     else:
         scene = load_scene("cabin")
         cam = scene.camera_model()

@@ -34,7 +34,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from gainfield import __version__
-from gainfield.nerf import Nerf, config_for_scene, field_box
+from gainfield.nerf import Nerf, NerfConfig, config_for_scene, field_box
 from gainfield.planning import PlannerSetup, make_planner
 from gainfield.scene import Scene, check_map_memory, load_scene
 from gainfield.tsdf import make_volume_factory
@@ -69,6 +69,17 @@ class Mission:
     mesh_memo: dict = dataclasses.field(default_factory=dict)
 
 
+def mission_nerf_config(s: Scenario, scene: Scene, **overrides) -> NerfConfig:
+    """The NeRF settings a mission of scenario ``s`` trains with (the scene's defaults, the
+    scenario's ``nerf`` fields, then ``overrides``): one place for the mission and the
+    benchmarks that retrain its model."""
+    n = s.nerf
+    fields = dict(seed=s.seed, rays_per_step=n.rays_per_step, resolutions=tuple(n.resolutions),
+                  channels=n.channels, uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth,
+                  w_tv=n.w_tv, focus_share=n.focus_share, device=s.device)
+    return config_for_scene(scene, **{**fields, **overrides})
+
+
 def build_mission(s: Scenario, meshcat=None) -> Mission:
     """The mission's Diagram for scenario ``s``, resolved first (``resolve_scenario``):
     every value it runs with is in ``Mission.scenario``, nothing is scaled behind it."""
@@ -93,10 +104,7 @@ def build_mission(s: Scenario, meshcat=None) -> Mission:
     trainer = None
     if core.uses_model:
         n = s.nerf
-        nerf_cfg = config_for_scene(scene, seed=s.seed, rays_per_step=n.rays_per_step,
-                                    resolutions=tuple(n.resolutions), channels=n.channels,
-                                    uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth,
-                                    w_tv=n.w_tv, focus_share=n.focus_share, device=s.device)
+        nerf_cfg = mission_nerf_config(s, scene)
         box = field_box(scene)
         trainer = builder.AddSystem(NerfTrainer(lambda: Nerf(*box, nerf_cfg), n.period, n.iterations))
         trainer.set_name("nerf_trainer")

@@ -322,6 +322,8 @@ def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> floa
     tensor a plane and axis instead of the squares' and the means' forward and backward
     temporaries over the 6.3 M texels of the fine planes (a step 2x slower with autograd);
     on the CPU one compiled pass a plane (:mod:`gainfield.plane_tv`), elsewhere torch's ops."""
+    from gainfield.plane_tv import tv_gradient
+
     total = 0.0
     for plane in planes:
         if plane.grad is None:
@@ -329,8 +331,6 @@ def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> floa
         _, _, h, w = plane.shape
         if compiled is not False and (plane.device.type == "cpu" and plane.dtype == torch.float32
                                       and plane.is_contiguous() and plane.grad.is_contiguous()):
-            from gainfield.plane_tv import tv_gradient
-
             ny, nx = max(1, plane.shape[1] * (h - 1) * w), max(1, plane.shape[1] * h * (w - 1))
             sums = tv_gradient(plane.detach().numpy()[0], plane.grad.numpy()[0], weight / ny, weight / nx)
             total += float(sums[:, 0].sum()) / ny + float(sums[:, 1].sum()) / nx
