@@ -135,8 +135,12 @@ class TriPlaneField(nn.Module):
         self.planes = nn.ParameterList()
         for res in cfg.resolutions:
             for _ in range(3):
+                # Stored (1, H, W, C): a texel's C features side by side, one cache line a
+                # tap for the compiled reads and their gradient (gainfield.plane_sample);
+                # torch's grid_sample reads the (1, C, H, W) view of the same memory.
                 self.planes.append(nn.Parameter(
-                    0.1 * torch.randn(1, cfg.channels, res, res, generator=generator)))
+                    (0.1 * torch.randn(1, cfg.channels, res, res, generator=generator))
+                    .permute(0, 2, 3, 1).contiguous()))
         feat = cfg.channels * len(cfg.resolutions)
         self.trunk = nn.Linear(feat, cfg.hidden)
         self.density_head = nn.Linear(cfg.hidden, 1)
@@ -190,13 +194,20 @@ class TriPlaneField(nn.Module):
         above = self.focus_tb + (xn - self.focus_b) * self.focus_s2
         return torch.where(xn < self.focus_a, below, torch.where(xn > self.focus_b, above, mid))
 
-    def features(self, xn: torch.Tensor) -> torch.Tensor:
+    def features(self, xn: torch.Tensor, compiled: bool | None = None) -> torch.Tensor:
+        """The features (N, levels x C) of normalised points: each level's three planes read
+        bilinearly at the points' (x, y), (x, z), (y, z) and summed.  On the CPU (``compiled``
+        None or True) by the compiled loops of :mod:`gainfield.plane_sample`, whose backward
+        is ~6x torch's; elsewhere, or with ``compiled=False``, by ``grid_sample``."""
         xn = self.plane_coords(xn)
+        if compiled is not False and _compiled_planes(self.planes, xn):
+            return _PlaneFeatures.apply(xn, *self.planes)
         if not torch.is_grad_enabled() and len(xn) >= 65536:
             # Queries: one grid_sample per level over its three planes stacked (the same
             # sums, a third less time; the stacking copy pays off only on big batches).
             grid = torch.stack([xn[:, [0, 1]], xn[:, [0, 2]], xn[:, [1, 2]]]).view(3, 1, -1, 2)
-            return torch.cat([F.grid_sample(torch.cat(list(self.planes[3 * level:3 * level + 3])), grid,
+            return torch.cat([F.grid_sample(torch.cat([nchw(p) for p in self.planes[3 * level:3 * level + 3]]),
+                                            grid,
                                             mode="bilinear", padding_mode="border",
                                             align_corners=False).sum(dim=0)[:, 0]
                               for level in range(len(self.planes) // 3)]).T
@@ -206,7 +217,7 @@ class TriPlaneField(nn.Module):
             acc = 0.0
             for k in range(3):
                 grid = coords[k].view(1, 1, -1, 2)
-                acc = acc + F.grid_sample(self.planes[3 * level + k], grid, mode="bilinear",
+                acc = acc + F.grid_sample(nchw(self.planes[3 * level + k]), grid, mode="bilinear",
                                           padding_mode="border", align_corners=False)[0, :, 0].T
             out.append(acc)
         return torch.cat(out, dim=1)
@@ -225,7 +236,56 @@ class TriPlaneField(nn.Module):
         return rgb, var, rho
 
     def density(self, x: torch.Tensor) -> torch.Tensor:
+        if self._compiled_query(x):
+            return self.density_and_features(x)[0]
         return self.density_and_hidden(x)[0]
+
+    def _compiled_query(self, x: torch.Tensor) -> bool:
+        """Whether a query (no gradient) can take the compiled density of
+        :meth:`density_and_features` (CPU float32 planes and layers)."""
+        return (not torch.is_grad_enabled() and x.device.type == "cpu" and x.dtype == torch.float32
+                and self.trunk.weight.dtype == torch.float32 and self.trunk.weight.device.type == "cpu"
+                and _compiled_planes(self.planes, x))
+
+    def density_and_features(self, x: torch.Tensor):
+        """Queries on the CPU: the density (N,) of points, the plane features (M, F) of the M
+        points inside the box and that mask (N,), the density by one compiled pass from
+        the features (:func:`gainfield.plane_sample.trunk_density`: the trunk's activations
+        are never stored, ~4x torch's layers); :meth:`hidden` gives the trunk's features of
+        the rows a caller keeps."""
+        from gainfield import plane_sample
+
+        xn = self.normalise(x)
+        inside = (xn.abs() <= 1.0).all(dim=1)
+        feats = self.features(xn[inside])
+        rho_in = np.empty(len(feats), np.float32)
+        plane_sample.trunk_density(
+            feats.numpy(), np.ascontiguousarray(self.trunk.weight.detach().numpy().T),
+            self.trunk.bias.detach().numpy(), self.density_head.weight.detach().numpy()[0],
+            np.float32(self.density_head.bias.detach()[0]), rho_in)
+        rho = torch.zeros(len(x), dtype=x.dtype, device=x.device)
+        rho[inside] = torch.from_numpy(rho_in)
+        return rho, feats, inside
+
+    def color_from_features(self, features: torch.Tensor, d: torch.Tensor):
+        """Queries on the CPU: :meth:`color_and_variance` of points with plane features
+        (M, F) seen along d, the trunk and the colour branch by one compiled pass
+        (:func:`gainfield.plane_sample.trunk_color`)."""
+        from gainfield import plane_sample
+
+        def t(layer):
+            return np.ascontiguousarray(layer.weight.detach().numpy().T), layer.bias.detach().numpy()
+
+        rgb = np.empty((len(features), 3), np.float32)
+        var = np.empty(len(features), np.float32)
+        plane_sample.trunk_color(np.ascontiguousarray(features.numpy()), np.ascontiguousarray(d.numpy()),
+                                 *t(self.trunk), *t(self.color_hidden), *t(self.color_head),
+                                 np.float32(self.min_variance), rgb, var)
+        return torch.from_numpy(rgb), torch.from_numpy(var)
+
+    def hidden(self, features: torch.Tensor) -> torch.Tensor:
+        """The trunk's features (M, hidden) of plane features (M, F)."""
+        return F.relu(self.trunk(features), inplace=not torch.is_grad_enabled())
 
     def density_and_hidden(self, x: torch.Tensor):
         """Density (N,) of points and the trunk's hidden features (M, hidden) of the M
@@ -250,6 +310,82 @@ class TriPlaneField(nn.Module):
         """The colour variance (N,) of points with trunk features h seen along d."""
         c = F.relu(self.color_hidden(torch.cat([h, d], dim=1)), inplace=not torch.is_grad_enabled())
         return F.softplus(c @ self.color_head.weight[3] + self.color_head.bias[3]) + self.min_variance
+
+
+def nchw(plane: torch.Tensor) -> torch.Tensor:
+    """A plane stored (1, H, W, C) as the (1, C, H, W) view ``grid_sample`` reads."""
+    return plane.permute(0, 3, 1, 2)
+
+
+def _hwc(plane: torch.Tensor) -> np.ndarray | None:
+    """A (1, H, W, C) contiguous CPU float32 plane as its (H, W, C) numpy view (shared
+    memory), or None where it is not one."""
+    if (plane.device.type != "cpu" or plane.dtype != torch.float32 or plane.dim() != 4
+            or not plane.is_contiguous()):
+        return None
+    return plane.detach().numpy()[0]
+
+
+def _compiled_planes(planes, xn: torch.Tensor) -> bool:
+    """Whether :class:`_PlaneFeatures` can read ``planes`` at ``xn``: contiguous CPU float32
+    tensors, no gradient asked for the coordinates."""
+    return (xn.device.type == "cpu" and xn.dtype == torch.float32 and not xn.requires_grad
+            and all(_hwc(p) is not None for p in planes))
+
+
+class _PlaneFeatures(torch.autograd.Function):
+    """``TriPlaneField.features`` by :mod:`gainfield.plane_sample`: forward (N, levels x C),
+    backward the planes' gradients only (the coordinates take none)."""
+
+    PAIRS = ((0, 1), (0, 2), (1, 2))
+
+    @staticmethod
+    def _coords(xn):
+        x = np.ascontiguousarray(xn.detach().numpy().T)      # (3, N): one contiguous axis each
+        return [(x[a], x[b]) for a, b in _PlaneFeatures.PAIRS]
+
+    @staticmethod
+    def forward(ctx, xn, *planes):
+        from gainfield import plane_sample
+
+        coords = _PlaneFeatures._coords(xn)
+        C = planes[0].shape[3]
+        out = np.empty((len(xn), C * (len(planes) // 3)), np.float32)
+        for i, plane in enumerate(planes):
+            u, v = coords[i % 3]
+            plane_sample.forward(_hwc(plane), u, v, out, C * (i // 3), i % 3 > 0)
+        ctx.save_for_backward(xn)
+        ctx.shapes = [p.shape for p in planes]
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        import numba
+
+        from gainfield import plane_sample
+
+        (xn,) = ctx.saved_tensors
+        coords = _PlaneFeatures._coords(xn)
+        g = np.ascontiguousarray(grad_out.detach().numpy(), np.float32)
+        grads = []
+        for i, shape in enumerate(ctx.shapes):
+            if not ctx.needs_input_grad[1 + i]:
+                grads.append(None)
+                continue
+            grad = torch.zeros(shape)
+            u, v = coords[i % 3]
+            # One band of rows a thread (any number of bands gives the same sums).
+            plane_sample.backward(g, shape[3] * (i // 3), u, v, _hwc(grad), numba.get_num_threads())
+            grads.append(grad)
+        return (None, *grads)
+
+
+def _old_plane_layout(t: torch.Tensor, shape, folder) -> torch.Tensor:
+    """A plane (or its Adam moment) saved (1, C, H, W) as today's (1, H, W, C) ``shape``."""
+    if t.dim() != 4 or t.permute(0, 2, 3, 1).shape != shape:
+        raise ValueError(f"{folder}/nerf.pt: a plane of shape {tuple(t.shape)} where the model "
+                         f"has {tuple(shape)} (1, H, W, C) or its (1, C, H, W)")
+    return t.permute(0, 2, 3, 1).contiguous()
 
 
 def sample_depths(z_guess: torch.Tensor, cfg: NerfConfig, generator: torch.Generator | None,
@@ -316,7 +452,7 @@ def _weights(rho: torch.Tensor, z: torch.Tensor, norms: torch.Tensor) -> torch.T
 @torch.no_grad()
 def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> float:
     """Adds ``weight`` x the gradient of the planes' total variation to their ``.grad`` and
-    returns the total variation: for each plane (1, C, H, W) the mean squared difference of
+    returns the total variation: for each plane (1, H, W, C) the mean squared difference of
     neighbouring texels along H plus that along W, summed over the planes.  What autograd
     computes for that sum (the tests compare them), without its graph: one difference
     tensor a plane and axis instead of the squares' and the means' forward and backward
@@ -328,14 +464,14 @@ def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> floa
     for plane in planes:
         if plane.grad is None:
             plane.grad = torch.zeros_like(plane)
-        _, _, h, w = plane.shape
-        if compiled is not False and (plane.device.type == "cpu" and plane.dtype == torch.float32
-                                      and plane.is_contiguous() and plane.grad.is_contiguous()):
-            ny, nx = max(1, plane.shape[1] * (h - 1) * w), max(1, plane.shape[1] * h * (w - 1))
-            sums = tv_gradient(plane.detach().numpy()[0], plane.grad.numpy()[0], weight / ny, weight / nx)
+        _, h, w, c = plane.shape
+        p, g = _hwc(plane), _hwc(plane.grad)
+        if compiled is not False and p is not None and g is not None:
+            ny, nx = max(1, c * (h - 1) * w), max(1, c * h * (w - 1))
+            sums = tv_gradient(p, g, weight / ny, weight / nx)
             total += float(sums[:, 0].sum()) / ny + float(sums[:, 1].sum()) / nx
             continue
-        for dim in (2, 3):
+        for dim in (1, 2):
             n = plane.size(dim)
             if n < 2:
                 continue
@@ -372,8 +508,9 @@ def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
             depth = (w * z).sum(dim=1) / opacity.clamp(min=1e-6)
             rgb = (1.0 - opacity)[:, None] * background
             return RenderOut(rgb, depth, torch.zeros_like(depth), opacity, w, z)
-        w, keep, h, d = _weighted_samples(field, pts.reshape(-1, 3), unit.reshape(-1, 3), z, norms, min_weight)
-        rgb, var = field.color_and_variance(h, d)
+        w, keep, h, d, planar = _weighted_samples(field, pts.reshape(-1, 3), unit.reshape(-1, 3), z, norms,
+                                                  min_weight)
+        rgb, var = field.color_from_features(h, d) if planar else field.color_and_variance(h, d)
         wk = w.reshape(-1)[keep]
         ray = keep.nonzero()[:, 0] // S
         color = torch.zeros(R, 3, dtype=z.dtype, device=z.device).index_add_(0, ray, wk[:, None] * rgb)
@@ -394,13 +531,16 @@ def _weighted_samples(field: TriPlaneField, pts: torch.Tensor, unit: torch.Tenso
                       norms: torch.Tensor, min_weight: float):
     """The density at every sample, then what the colour branch needs at the samples of
     weight above ``min_weight`` only: (weights (R, S), that mask (R * S,), their trunk
-    features, their unit directions). No feature is read outside the field's box."""
+    features, their unit directions, False), or on the CPU their plane features in place of
+    the trunk's and True (:meth:`TriPlaneField.density_and_features`). No feature is read
+    outside the field's box."""
     R, S = z.shape
-    rho, h, inside = field.density_and_hidden(pts)
+    compiled = field._compiled_query(pts)
+    rho, h, inside = field.density_and_features(pts) if compiled else field.density_and_hidden(pts)
     w = _weights(rho.view(R, S), z, norms)
     keep = w.reshape(-1) > min_weight        # implies inside: outside the density is zero
     rows = torch.cumsum(inside, 0) - 1       # index of each inside point in h
-    return w, keep, h[rows[keep]], unit[keep]
+    return w, keep, h[rows[keep]], unit[keep], compiled
 
 
 def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
@@ -414,7 +554,9 @@ def render_variance(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Ten
     norms = dirs.norm(dim=1, keepdim=True)
     pts = (origins[:, None, :] + z[..., None] * dirs[:, None, :]).reshape(-1, 3)
     unit = (dirs / norms)[:, None, :].expand(R, S, 3).reshape(-1, 3)
-    w, keep, h, d = _weighted_samples(field, pts, unit, z, norms, min_weight)
+    w, keep, h, d, planar = _weighted_samples(field, pts, unit, z, norms, min_weight)
+    if planar:
+        h = field.hidden(h)
     contrib = torch.zeros(R * S, dtype=z.dtype, device=z.device)
     contrib[keep] = w.reshape(-1)[keep] * field.variance(h, d)
     return contrib.view(R, S).sum(dim=1)
@@ -795,8 +937,20 @@ class Nerf:
             if key in cfg_dict:
                 cfg_dict[key] = tuple(cfg_dict[key])
         nerf = Nerf(lo, hi, NerfConfig(**cfg_dict))
-        nerf.field.load_state_dict(state["field"])
-        nerf.optimizer.load_state_dict(state["optimizer"])
+        field, optimizer = state["field"], state["optimizer"]
+        planes = [p.shape for p in nerf.field.planes]
+        if any(field[f"planes.{i}"].shape != s for i, s in enumerate(planes)):
+            # Saved by a version that stored the planes (1, C, H, W): the same texels,
+            # and Adam's moments of them, in today's (1, H, W, C).
+            field = dict(field)
+            for i, s in enumerate(planes):
+                field[f"planes.{i}"] = _old_plane_layout(field[f"planes.{i}"], s, folder)
+            for k in range(len(planes)):   # the planes are the optimiser's first parameters
+                for key, value in optimizer["state"].get(k, {}).items():
+                    if torch.is_tensor(value) and value.dim() == 4:
+                        optimizer["state"][k][key] = _old_plane_layout(value, planes[k], folder)
+        nerf.field.load_state_dict(field)
+        nerf.optimizer.load_state_dict(optimizer)
         nerf.iteration = state["iteration"]
         nerf.skipped_steps = state["skipped_steps"]
         nerf.version = state["version"]

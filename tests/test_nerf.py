@@ -10,8 +10,8 @@ import trimesh
 from gainfield.camera import CameraModel, look_at, view_pose
 from gainfield.keyframe import Keyframe
 from gainfield.metrics import psnr
-from gainfield.nerf import (Nerf, NerfConfig, add_tv_gradient, config_overrides, render_rays, render_variance,
-                            sample_depths)
+from gainfield.nerf import (Nerf, NerfConfig, TriPlaneField, add_tv_gradient, config_overrides, render_rays,
+                            render_variance, sample_depths)
 from gainfield.plan import Handle, KeyframeLog
 from gainfield.rendering import GroundTruthRenderer
 from gainfield.scene import load_scene
@@ -209,14 +209,16 @@ def test_planning_variance_render_matches_the_full_render(box_scene):
     assert not torch.equal(cheap, full.variance)
 
 
-def test_query_render_skipping_light_samples_matches_the_full_render(box_scene):
+def test_query_render_skipping_light_samples_matches_the_full_render(box_scene, monkeypatch):
     """render_rays with min_weight (the query renders) runs the colour branch only at
     samples above it: depth, opacity and weights are exact, each ray's colour is off by at
     most S * min_weight, and at a threshold below every weight it is the full render.
     "Exact" to float32 rounding: the shortcut's trunk multiplies only the points inside the
     box, and a matrix product over another number of rows may round a density one ulp
     differently (measured: 9 of 14400 weights, by at most 4.5e-8), four orders of magnitude
-    under what skipping a sample would change."""
+    under what skipping a sample would change.  Torch's layers on both paths (the compiled
+    query layers' own rounding: test_compiled_query_density_and_colour_are_torchs_layers)."""
+    monkeypatch.setattr(TriPlaneField, "_compiled_query", lambda self, x: False)
     nerf, o, d, z = _trained_query_rays(box_scene)
     with torch.no_grad():
         full = render_rays(nerf.field, o, d, z, nerf.background, True)
@@ -251,17 +253,114 @@ def test_a_depth_only_render_has_the_depth_of_the_full_render(box_scene):
 
 
 def test_query_features_equal_the_training_features(box_scene):
-    """Big no-grad batches read each level's three planes in one stacked grid_sample: the
-    same features as the per-plane path that training differentiates."""
+    """Torch's path (GPUs): big no-grad batches read each level's three planes in one stacked
+    grid_sample: the same features as the per-plane path that training differentiates."""
     nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 2))
     xn = torch.rand(70000, 3) * 2 - 1
     for _ in range(2):   # and again after training (the fused optimiser updates the planes in
         #                   place without bumping their version: nothing may be cached on it)
-        train_path = nerf.field.features(xn).detach()
+        train_path = nerf.field.features(xn, compiled=False).detach()
         with torch.no_grad():
-            query_path = nerf.field.features(xn)
+            query_path = nerf.field.features(xn, compiled=False)
         assert torch.allclose(query_path, train_path, atol=1e-6)
         nerf.train(3)
+
+
+def test_compiled_plane_reads_and_their_gradient_are_grid_samples():
+    """The CPU's compiled reads (gainfield.plane_sample) against torch's grid_sample, inside
+    the box, on its faces and beyond them (border padding clamps), values and gradients."""
+    from gainfield.nerf import TriPlaneField
+
+    g = torch.Generator().manual_seed(1)
+    field = TriPlaneField(BOX_LO, BOX_HI, _cfg(resolutions=(5, 16)), g)
+    xn = torch.rand(3000, 3, generator=g) * 2.6 - 1.3
+    xn[:8] = torch.tensor([[1, 1, 1], [-1, -1, -1], [1, -1, 0], [0, 0, 0],
+                           [0.999999, -0.999999, 0.5], [2, -3, 1], [-1.0001, 1.0001, 0], [0.2, 0.2, -1]])
+    weights = torch.randn(len(xn), 16, generator=g)
+    grads = {}
+    for compiled in (True, False):
+        for p in field.planes:
+            p.grad = None
+        out = field.features(xn, compiled=compiled)
+        (out * weights).sum().backward()
+        grads[compiled] = (out.detach(), [p.grad.clone() for p in field.planes])
+    (a, ga), (b, gb) = grads[True], grads[False]
+    assert torch.allclose(a, b, atol=1e-6)
+    for x, y in zip(ga, gb):
+        assert torch.allclose(x, y, atol=1e-4, rtol=1e-5) and x.abs().max() > 1.0
+    with torch.no_grad():
+        assert torch.allclose(field.features(xn), b, atol=1e-6)
+
+
+def test_compiled_query_density_and_colour_are_torchs_layers(box_scene):
+    """Queries on the CPU take the density and the colour branch from the plane features by
+    compiled passes (gainfield.plane_sample): torch's layers' values to float32 rounding, the
+    same mask, and a render within one colour level of torch's path."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=2)
+    nerf.train(30)
+    field = nerf.field
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(20000, 3, generator=g) * 3.4 - 1.7          # some outside the box
+    d = torch.nn.functional.normalize(torch.randn(20000, 3, generator=g), dim=1)
+    with torch.no_grad():
+        assert field._compiled_query(x)
+        rho, feats, inside = field.density_and_features(x)
+        rho_t, h_t, inside_t = field.density_and_hidden(x)
+        assert torch.equal(inside, inside_t) and (~inside).any() and inside.any()
+        assert torch.allclose(rho, rho_t, rtol=1e-5, atol=1e-6)
+        assert torch.allclose(field.hidden(feats), h_t, atol=1e-5)
+        rgb, var = field.color_from_features(feats, d[inside])
+        rgb_t, var_t = field.color_and_variance(h_t, d[inside])
+        assert torch.allclose(rgb, rgb_t, atol=1e-6) and torch.allclose(var, var_t, rtol=1e-5, atol=1e-6)
+    assert not field._compiled_query(x)                         # training: torch's layers
+    X = _views(0.3, 0.0, 1)[0]
+    fast = nerf.render(CAM, X)
+    original = TriPlaneField._compiled_query
+    try:
+        TriPlaneField._compiled_query = lambda self, x: False
+        slow = nerf.render(CAM, X)
+    finally:
+        TriPlaneField._compiled_query = original
+    assert np.abs(fast["rgb"].astype(int) - slow["rgb"].astype(int)).max() <= 1
+    assert np.allclose(fast["depth"], slow["depth"], atol=1e-4, equal_nan=True)
+    assert np.allclose(fast["variance"], slow["variance"], rtol=1e-4, atol=1e-6)
+
+
+def test_compiled_plane_gradient_does_not_depend_on_the_row_bands():
+    from gainfield import plane_sample
+
+    rng = np.random.default_rng(0)
+    n = 5000
+    u, v = (rng.uniform(-1.2, 1.2, n).astype(np.float32) for _ in range(2))
+    grad_out = rng.standard_normal((n, 12)).astype(np.float32)
+    sums = []
+    for bands in (1, 2, 3, 7):
+        grad = np.zeros((9, 13, 4), np.float32)
+        plane_sample.backward(grad_out, 8, u, v, grad, bands)
+        sums.append(grad)
+    assert all(np.array_equal(sums[0], s) for s in sums[1:]) and np.abs(sums[0]).max() > 1.0
+
+
+def test_a_model_saved_with_planes_channels_first_loads_into_todays_layout(box_scene, tmp_path):
+    """Models saved before the planes were stored (1, H, W, C) kept them (1, C, H, W): they
+    load (Adam's moments too), render and train on as the model did."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=3)
+    nerf.train(20)
+    nerf.save(tmp_path / "m")
+    state = torch.load(tmp_path / "m" / "nerf.pt", weights_only=False)
+    for i in range(6):
+        state["field"][f"planes.{i}"] = state["field"][f"planes.{i}"].permute(0, 3, 1, 2).contiguous()
+        for key in ("exp_avg", "exp_avg_sq"):
+            state["optimizer"]["state"][i][key] = state["optimizer"]["state"][i][key].permute(0, 3, 1, 2).contiguous()
+    torch.save(state, tmp_path / "m" / "nerf.pt")
+    back = Nerf.load(tmp_path / "m", BOX_LO, BOX_HI)
+    X = _views(0.3, 0.0, 1)[0]
+    assert np.array_equal(nerf.render(CAM, X)["rgb"], back.render(CAM, X)["rgb"])
+    assert nerf.train(3) == back.train(3)
+    state["field"]["planes.0"] = state["field"]["planes.0"][:, :, :-1]
+    torch.save(state, tmp_path / "m" / "nerf.pt")
+    with pytest.raises(ValueError, match="nerf.pt: a plane of shape"):
+        Nerf.load(tmp_path / "m", BOX_LO, BOX_HI)
 
 
 def test_focus_warp_gives_the_focus_box_its_share_of_each_axis_continuously():
@@ -312,10 +411,10 @@ def test_a_focused_field_trains_saves_and_loads_with_its_warp(box_scene, tmp_pat
 @pytest.mark.parametrize("compiled", [True, False])
 def test_tv_gradient_is_autograds_gradient_of_the_total_variation(compiled):
     g = torch.Generator().manual_seed(0)
-    planes = [torch.nn.Parameter(torch.randn(1, 3, h, w, generator=g)) for h, w in ((5, 7), (16, 16))]
+    planes = [torch.nn.Parameter(torch.randn(1, h, w, 3, generator=g)) for h, w in ((5, 7), (16, 16))]
     data = [torch.randn(p.shape, generator=g) for p in planes]
     weight = 0.3
-    tv = sum(((p[:, :, 1:, :] - p[:, :, :-1, :]) ** 2).mean() + ((p[:, :, :, 1:] - p[:, :, :, :-1]) ** 2).mean()
+    tv = sum(((p[:, 1:] - p[:, :-1]) ** 2).mean() + ((p[:, :, 1:] - p[:, :, :-1]) ** 2).mean()
              for p in planes)
     (sum((p * d).sum() for p, d in zip(planes, data)) + weight * tv).backward()
     expected = [p.grad.clone() for p in planes]
