@@ -354,7 +354,7 @@ class _PlaneFeatures(torch.autograd.Function):
         for i, plane in enumerate(planes):
             u, v = coords[i % 3]
             plane_sample.forward(_hwc(plane), u, v, out, C * (i // 3), i % 3 > 0)
-        ctx.save_for_backward(xn)
+        ctx.coords = coords               # the backward's taps: no second transpose of xn
         ctx.shapes = [p.shape for p in planes]
         return torch.from_numpy(out)
 
@@ -364,8 +364,7 @@ class _PlaneFeatures(torch.autograd.Function):
 
         from gainfield import plane_sample
 
-        (xn,) = ctx.saved_tensors
-        coords = _PlaneFeatures._coords(xn)
+        coords = ctx.coords
         g = np.ascontiguousarray(grad_out.detach().numpy(), np.float32)
         grads = []
         for i, shape in enumerate(ctx.shapes):
