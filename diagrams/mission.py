@@ -76,7 +76,8 @@ def mission_nerf_config(s: Scenario, scene: Scene, **overrides) -> NerfConfig:
     n = s.nerf
     fields = dict(seed=s.seed, rays_per_step=n.rays_per_step, resolutions=tuple(n.resolutions),
                   channels=n.channels, uncertainty_rays=n.uncertainty_rays, w_depth=n.w_depth,
-                  w_tv=n.w_tv, focus_share=n.focus_share, device=s.device)
+                  w_tv=n.w_tv, focus_share=n.focus_share, query_coarse=n.query_coarse,
+                  query_surface=n.query_surface, device=s.device)
     return config_for_scene(scene, **{**fields, **overrides})
 
 

@@ -60,6 +60,12 @@ class ScenarioNerfConfig:
     # The planes' share of each axis given to the evaluation box grown by its margin
     # (NerfConfig.focus_share; 0: uniform planes over the field's box).
     focus_share: float = 0.0
+    # Strata of the query renders (evaluation, meshes) over [near, far] and in the surface
+    # band (NerfConfig.query_coarse / query_surface; 0: the training's 8 / 16).  Chosen on
+    # validation views of stored missions (README, "Query strata"): 8 / 16 -> 32 / 24 gave
+    # cabin +1.03 / +1.21 / +0.93 dB (seeds 0-2), childroom +0.28, alexander +1.11.
+    query_coarse: int = 32
+    query_surface: int = 24
 
 
 @dataclasses.dataclass
@@ -240,6 +246,8 @@ RULES = [
     ("nerf.channels", _positive, "> 0", 0),
     ("nerf.uncertainty_rays", _positive, "> 0", 0),
     ("nerf.focus_share", lambda x: 0 <= x < 1, "in [0, 1) (0: uniform planes)", 1.0),
+    ("nerf.query_coarse", _non_negative, ">= 0 (0: the training's n_coarse)", -1),
+    ("nerf.query_surface", _non_negative, ">= 0 (0: the training's n_surface)", -1),
     ("planner.n_loc", _positive, "> 0 candidate locations", 0),
     ("planner.top_k", _positive, "> 0", 0),
     ("planner.filter_rays", _positive, "> 0", 0),

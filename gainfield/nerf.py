@@ -10,7 +10,11 @@ Sampling uses depth, through one shared sampler (:func:`sample_depths`): per ray
 samples in [near, far] for free space plus samples in a band around a depth guess, the
 sensed depth in training and the coarse TSDF's ray-cast depth at query time.  Rays with no
 return (sky, far background) have no guess: all their samples are stratified, and the
-known background colour is composited behind them.
+known background colour is composited behind them.  Training jitters the strata (8 over
+[near, far], 16 in the band), so it fits the integral along each ray in expectation; query
+renders (evaluation, meshes) take the midpoints of more strata (``query_coarse``,
+``query_surface``: 32 and 24), a closer reading of that integral than 8 fixed midpoints a
+metre apart, and on the CPU run as one compiled pass a ray (:mod:`gainfield.query_render`).
 
 Unknown space is fog: the density starts at ``init_density`` per metre and the variance at
 ``init_variance`` everywhere, and training clears the fog where rays saw free space and
@@ -84,6 +88,13 @@ class NerfConfig:
     # Query renders (no gradient) run the colour branch only at samples of larger weight
     # (0: at every sample); the skipped ones change a pixel by at most S x this.
     render_min_weight: float = 1e-4
+    # Query renders (Nerf.render, render_pixels: evaluation, meshes) sample each ray at the
+    # midpoints of this many strata over [near, far] and in the surface band (0: n_coarse,
+    # n_surface, the training's).  Training jitters its 8 + 16 strata, so it fits the
+    # integral along the ray in expectation; 8 fixed midpoints 1 m apart (7 m on alexander)
+    # read it coarsely.  Chosen on validation views of stored missions (README).
+    query_coarse: int = 32
+    query_surface: int = 24
     occupancy_voxel: float = 0.0  # >0: render-time depth search on a density grid of this spacing
     occupancy_samples: int = 192  # grid reads a ray in that search
     # The planes' share of each axis given to the focus box (the evaluation box grown by its
@@ -282,6 +293,39 @@ class TriPlaneField(nn.Module):
                                  *t(self.trunk), *t(self.color_hidden), *t(self.color_head),
                                  np.float32(self.min_variance), rgb, var)
         return torch.from_numpy(rgb), torch.from_numpy(var)
+
+    def fused_query(self, x: torch.Tensor) -> bool:
+        """Whether :meth:`render_query` can render rays of dtype/device ``x`` (the compiled
+        query conditions, unwarped planes)."""
+        return self._compiled_query(x) and not self.warped
+
+    def render_query(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor, cfg: NerfConfig,
+                     background: torch.Tensor, color: bool = True):
+        """Queries on the CPU: rgb (R, 3), depth (R,), variance (R,) and opacity (R,) of rays
+        o + z d (R, 3) sampled as ``sample_depths(guess, cfg, None)``, one compiled pass a
+        ray (:func:`gainfield.query_render.render`): what ``render_rays(...,
+        min_weight=cfg.render_min_weight)`` gives, within ``render_min_weight`` of the opacity
+        (a ray stops once its transmittance is below it)."""
+        from gainfield import query_render
+
+        def t(layer):
+            return np.ascontiguousarray(layer.weight.detach().numpy().T), layer.bias.detach().numpy()
+
+        def f32(v):
+            return np.ascontiguousarray(v.detach().cpu().numpy(), np.float32)
+
+        R = len(o)
+        rgb = np.empty((R, 3), np.float32)
+        depth, variance, opacity = (np.empty(R, np.float32) for _ in range(3))
+        query_render.render(
+            tuple(_hwc(p) for p in self.planes), int(self.planes[0].shape[3]), f32(self.lo), f32(self.hi),
+            f32(o), f32(d), f32(guess), np.float32(cfg.near), np.float32(cfg.far), int(cfg.n_coarse),
+            int(cfg.n_surface), np.float32(cfg.surface_band), *t(self.trunk),
+            self.density_head.weight.detach().numpy()[0], np.float32(self.density_head.bias.detach()[0]),
+            *t(self.color_hidden), *t(self.color_head), np.float32(self.min_variance),
+            np.float32(cfg.render_min_weight), f32(background), bool(color), rgb, depth, variance, opacity)
+        return (torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(variance),
+                torch.from_numpy(opacity))
 
     def hidden(self, features: torch.Tensor) -> torch.Tensor:
         """The trunk's features (M, hidden) of plane features (M, F)."""
@@ -691,7 +735,8 @@ class Nerf:
     # -- queries ------------------------------------------------------------------------------
     @torch.no_grad()
     def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
-               chunk: int = 8192, refine: bool = True, color: bool = True) -> dict:
+               chunk: int = 8192, refine: bool = True, color: bool = True,
+               compiled: bool | None = None) -> dict:
         """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
 
         ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast), or is
@@ -705,7 +750,7 @@ class Nerf:
         g = depth_guess if depth_guess is None or callable(depth_guess) else \
             np.asarray(depth_guess, np.float32).ravel()
         out = self.render_pixels(camera, X_WC, u.ravel(), v.ravel(), g, chunk=chunk, refine=refine,
-                                 color=color)
+                                 color=color, compiled=compiled)
         H, W = camera.height, camera.width
         return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
                 "variance": out["variance"].reshape(H, W)}
@@ -713,7 +758,7 @@ class Nerf:
     @torch.no_grad()
     def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
                       depth_guess: np.ndarray | None = None, chunk: int = 8192,
-                      refine: bool = True, color: bool = True) -> dict:
+                      refine: bool = True, color: bool = True, compiled: bool | None = None) -> dict:
         """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
         depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels, or a function
         ``(u, v) -> depths`` asked only for the pixels where the field's own depth search
@@ -727,6 +772,9 @@ class Nerf:
         g = (np.full(n, np.inf, np.float32) if depth_guess is None or lazy
              else np.asarray(depth_guess, np.float32).ravel())
         rgb, depth, var = [], [], []
+        qcfg = self.query_config()
+        fused = (compiled is not False and qcfg.render_min_weight > 0 and qcfg.weighted_uncertainty
+                 and self.field.fused_query(torch.empty(0, 3, device=self.device)))
         for a in range(0, n, chunk):
             oo = torch.from_numpy(np.ascontiguousarray(o[a:a + chunk])).to(self.device)
             dd = torch.from_numpy(np.ascontiguousarray(d[a:a + chunk])).to(self.device)
@@ -739,16 +787,26 @@ class Nerf:
                     idx = need.nonzero()[:, 0].cpu().numpy()
                     fill = np.asarray(depth_guess(u[a:a + chunk][idx], v[a:a + chunk][idx]), np.float32)
                     gg[need] = torch.from_numpy(fill).to(self.device)
-            out = render_rays(self.field, oo, dd, sample_depths(gg, self.cfg, None),
-                              self.background, self.cfg.weighted_uncertainty, self.cfg.render_min_weight,
-                              color=color or self.cfg.render_min_weight <= 0)
-            rgb.append(out.rgb.cpu())
-            depth.append(torch.where(out.opacity > 0.5, out.depth,
-                                     torch.full_like(out.depth, float("inf"))).cpu())
-            var.append(out.variance.cpu())
+            if fused:
+                c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color)
+            else:
+                out = render_rays(self.field, oo, dd, sample_depths(gg, qcfg, None),
+                                  self.background, qcfg.weighted_uncertainty, qcfg.render_min_weight,
+                                  color=color or qcfg.render_min_weight <= 0)
+                c, dep, vv, opacity = out.rgb, out.depth, out.variance, out.opacity
+            rgb.append(c.cpu())
+            depth.append(torch.where(opacity > 0.5, dep, torch.full_like(dep, float("inf"))).cpu())
+            var.append(vv.cpu())
         rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
         return {"rgb": rgb, "depth": torch.cat(depth).numpy().astype(np.float32),
                 "variance": torch.cat(var).numpy()}
+
+    def query_config(self) -> NerfConfig:
+        """The config a query render samples with: ``query_coarse`` / ``query_surface``
+        strata in place of the training's (where > 0)."""
+        c = self.cfg
+        return dataclasses.replace(c, n_coarse=c.query_coarse if c.query_coarse > 0 else c.n_coarse,
+                                   n_surface=c.query_surface if c.query_surface > 0 else c.n_surface)
 
     def _own_depth(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor,
                    samples: int = 48) -> torch.Tensor:

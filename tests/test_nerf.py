@@ -238,6 +238,66 @@ def test_query_render_skipping_light_samples_matches_the_full_render(box_scene, 
     assert torch.allclose(train.rgb.detach(), full.rgb, atol=1e-6)
 
 
+def test_fused_query_render_is_the_torch_render(box_scene):
+    """The compiled query render (one pass a ray: its own sample depths, early stop once the
+    transmittance is below min_weight) gives what render_rays gives at the same samples with
+    the same min_weight: the colour and variance to float32 rounding plus the background's
+    share of the opacity it stops short of (< min_weight), the opacity within min_weight, the
+    depth within min_weight x far over the opacity; with a min_weight below every weight, the
+    full render."""
+    import dataclasses
+
+    nerf, o, d, _ = _trained_query_rays(box_scene)
+    n = len(o)
+    guess = torch.full((n,), 3.0)
+    guess[::4] = float("inf")                 # no guess: every sample stratified
+    guess[1::4] = 0.05                        # a band clipped at the near plane
+    for mw in (1e-2, 1e-30):
+        cfg = dataclasses.replace(nerf.cfg, n_coarse=12, n_surface=20, render_min_weight=mw)
+        z = sample_depths(guess, cfg, None)
+        with torch.no_grad():
+            ref = render_rays(nerf.field, o, d, z, nerf.background, True, min_weight=mw)
+            full = render_rays(nerf.field, o, d, z, nerf.background, True)
+            rgb, depth, var, opacity = nerf.field.render_query(o, d, guess, cfg, nerf.background)
+            rgb0, depth0, var0, opacity0 = nerf.field.render_query(o, d, guess, cfg, nerf.background,
+                                                                   color=False)
+        if mw == 1e-2:
+            assert (full.opacity > 1 - mw).any() and (full.opacity < 0.5).any()  # stops, and not
+            assert float((opacity - full.opacity).abs().max()) > 1e-6               # where it stopped
+        assert float((opacity - ref.opacity).abs().max()) <= mw + 2e-6
+        assert float((rgb - ref.rgb).abs().max()) <= mw + 2e-6
+        assert torch.allclose(var, ref.variance, rtol=1e-4, atol=1e-7)
+        seen = opacity > 0.5
+        bound = 2.0 * mw * cfg.far / opacity[seen] + 1e-5
+        assert bool(((depth[seen] - ref.depth[seen]).abs() <= bound).all())
+        assert torch.equal(depth0, depth) and torch.equal(opacity0, opacity)   # colour off
+        assert torch.allclose(rgb0, (1 - opacity)[:, None] * nerf.background, atol=1e-6)
+        assert torch.all(var0 == 0)
+    assert torch.allclose(rgb, full.rgb, atol=2e-6) and torch.allclose(opacity, full.opacity, atol=2e-6)
+
+
+def test_query_renders_sample_with_the_query_strata(box_scene):
+    """Nerf.render samples with query_coarse / query_surface strata (0: the training's), on
+    the compiled pass and on torch's alike."""
+    import dataclasses
+
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    X = _views(0.4, 0.0, 1, radius=3.0)[0]
+    nerf.cfg = dataclasses.replace(nerf.cfg, query_coarse=0, query_surface=0)
+    assert (nerf.query_config().n_coarse, nerf.query_config().n_surface) == (nerf.cfg.n_coarse,
+                                                                              nerf.cfg.n_surface)
+    train_strata = nerf.render(CAM, X)
+    nerf.cfg = dataclasses.replace(nerf.cfg, query_coarse=32, query_surface=24)
+    fused, torch_path = nerf.render(CAM, X), nerf.render(CAM, X, compiled=False)
+    assert np.isfinite(fused["depth"]).mean() > 0.1
+    assert np.abs(fused["rgb"].astype(int) - torch_path["rgb"].astype(int)).max() <= 1
+    both = np.isfinite(fused["depth"]) & np.isfinite(torch_path["depth"])
+    assert both.mean() > 0.99 * np.isfinite(fused["depth"]).mean()
+    assert np.abs(fused["depth"][both] - torch_path["depth"][both]).max() < 1e-2
+    assert not np.array_equal(fused["rgb"], train_strata["rgb"])
+
+
 def test_a_depth_only_render_has_the_depth_of_the_full_render(box_scene):
     """render(..., color=False) (the per-step curve's meshes) skips the colour branch: the
     depth is the full render's to the bit, the colour only the background over the
