@@ -95,6 +95,14 @@ class NerfConfig:
     # read it coarsely.  Chosen on validation views of stored missions (README).
     query_coarse: int = 32
     query_surface: int = 24
+    # Query renders on the CPU skip a sample whose cell of the density grid (occupancy_voxel)
+    # has all eight nodes below this density (per metre; 0: none skipped): empty space, read
+    # from the grid the depth search builds anyway (a thin surface between nodes can be
+    # missed: 6-24 of a view's 160k pixels changed by more than 2 levels at 1e-3, 30-96 at
+    # 0.01).  On validation views of stored missions, 0.01 gave cabin / childroom / alexander
+    # +0.005 / +0.003 / -0.006 dB, a view 22 / 16 / 27% faster; 1e-3 is as fast (cabin).
+    # The fog of unseen space (init_density 0.5) is never skipped.
+    render_skip_density: float = 1e-3
     occupancy_voxel: float = 0.0  # >0: render-time depth search on a density grid of this spacing
     occupancy_samples: int = 192  # grid reads a ray in that search
     # The planes' share of each axis given to the focus box (the evaluation box grown by its
@@ -300,12 +308,14 @@ class TriPlaneField(nn.Module):
         return self._compiled_query(x) and not self.warped
 
     def render_query(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor, cfg: NerfConfig,
-                     background: torch.Tensor, color: bool = True):
+                     background: torch.Tensor, color: bool = True, grid: torch.Tensor | None = None):
         """Queries on the CPU: rgb (R, 3), depth (R,), variance (R,) and opacity (R,) of rays
         o + z d (R, 3) sampled as ``sample_depths(guess, cfg, None)``, one compiled pass a
         ray (:func:`gainfield.query_render.render`): what ``render_rays(...,
         min_weight=cfg.render_min_weight)`` gives, within ``render_min_weight`` of the opacity
-        (a ray stops once its transmittance is below it)."""
+        (a ray stops once its transmittance is below it).  With ``grid`` (Nz, Ny, Nx), the
+        field's density at nodes spanning its box, a sample in a cell whose eight nodes are
+        all below ``cfg.render_skip_density`` is skipped as empty."""
         from gainfield import query_render
 
         def t(layer):
@@ -323,7 +333,9 @@ class TriPlaneField(nn.Module):
             int(cfg.n_surface), np.float32(cfg.surface_band), *t(self.trunk),
             self.density_head.weight.detach().numpy()[0], np.float32(self.density_head.bias.detach()[0]),
             *t(self.color_hidden), *t(self.color_head), np.float32(self.min_variance),
-            np.float32(cfg.render_min_weight), f32(background), bool(color), rgb, depth, variance, opacity)
+            np.float32(cfg.render_min_weight), f32(background), bool(color), rgb, depth, variance, opacity,
+            np.zeros((2, 2, 2), np.float32) if grid is None else f32(grid),
+            np.float32(0.0 if grid is None else cfg.render_skip_density))
         return (torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(variance),
                 torch.from_numpy(opacity))
 
@@ -788,7 +800,9 @@ class Nerf:
                     fill = np.asarray(depth_guess(u[a:a + chunk][idx], v[a:a + chunk][idx]), np.float32)
                     gg[need] = torch.from_numpy(fill).to(self.device)
             if fused:
-                c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color)
+                grid = (self.density_grid()[0, 0] if qcfg.occupancy_voxel > 0 and qcfg.render_skip_density > 0
+                        else None)
+                c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color, grid)
             else:
                 out = render_rays(self.field, oo, dd, sample_depths(gg, qcfg, None),
                                   self.background, qcfg.weighted_uncertainty, qcfg.render_min_weight,

@@ -65,19 +65,22 @@ def _depths(zbuf, guess, near, far, nc, ns, band):
 @numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
            trunk_t, trunk_b, dens_w, dens_b, hid_t, hid_b, head_t, head_b, min_variance,
-           min_weight, bg, color, rgb, depth, variance, opacity):
+           min_weight, bg, color, rgb, depth, variance, opacity, grid, skip_below):
     """Composites rays ``o + z d`` (R, 3) each with its depth guess (R,) (inf: none) through
     the field of ``planes`` (a tuple of (H, W, C) arrays, three a level, in the field's
     order) over the box [lo, hi] and its layers (``*_t`` weights transposed): writes rgb
     (R, 3) with the background ``bg`` over the transparent part, the expected depth (R,),
     the composited colour variance (R,) and the opacity (R,).  ``color`` False: no colour
-    branch (rgb the background over the transparent part, variance zero)."""
+    branch (rgb the background over the transparent part, variance zero).  ``skip_below`` >
+    0: a sample in a cell of ``grid`` (Nz, Ny, Nx; the field's density at nodes spanning the
+    box) whose eight nodes are all below it is skipped as empty (density zero)."""
     R = o.shape[0]
     S = nc + ns
     F = trunk_t.shape[0]
     H = trunk_t.shape[1]
     C2 = hid_t.shape[1]
     span = hi - lo
+    gnz, gny, gnx = grid.shape
     block = 64
     for b in numba.prange((R + block - 1) // block):
         zbuf = np.empty(S, np.float32)
@@ -107,6 +110,20 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
                 if abs(xn0) > _ONE or abs(xn1) > _ONE or abs(xn2) > _ONE or xn0 != xn0 \
                         or xn1 != xn1 or xn2 != xn2:
                     continue                     # outside the box: density zero, no weight
+                if skip_below > 0:
+                    gx = (xn0 + _ONE) * np.float32(0.5) * np.float32(gnx - 1)
+                    gy = (xn1 + _ONE) * np.float32(0.5) * np.float32(gny - 1)
+                    gz = (xn2 + _ONE) * np.float32(0.5) * np.float32(gnz - 1)
+                    i0 = min(int(gx), gnx - 2)
+                    j0 = min(int(gy), gny - 2)
+                    k0 = min(int(gz), gnz - 2)
+                    m = _ZERO
+                    for kk in range(2):
+                        for jj in range(2):
+                            for ii in range(2):
+                                m = max(m, grid[k0 + kk, j0 + jj, i0 + ii])
+                    if m < skip_below:
+                        continue
                 for k in range(F):
                     f[k] = _ZERO
                 for p in range(len(planes)):
@@ -122,9 +139,14 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
                     w00, w01 = ay0 * ax0, ay0 * ax1
                     w10, w11 = ay1 * ax0, ay1 * ax1
                     col = channels * (p // 3)
-                    for ch in range(channels):
-                        f[col + ch] += (plane[y0, x0, ch] * w00 + plane[y0, x1, ch] * w01
-                                        + plane[y1, x0, ch] * w10 + plane[y1, x1, ch] * w11)
+                    if channels == 8:            # the default: a fixed count the compiler unrolls
+                        for ch in range(8):
+                            f[col + ch] += (plane[y0, x0, ch] * w00 + plane[y0, x1, ch] * w01
+                                            + plane[y1, x0, ch] * w10 + plane[y1, x1, ch] * w11)
+                    else:
+                        for ch in range(channels):
+                            f[col + ch] += (plane[y0, x0, ch] * w00 + plane[y0, x1, ch] * w01
+                                            + plane[y1, x0, ch] * w10 + plane[y1, x1, ch] * w11)
                 for j in range(H):
                     a[j] = trunk_b[j]
                 for k in range(F):
@@ -147,6 +169,8 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
                         c[j] = hid_b[j]
                     for k in range(H):
                         ak = a[k]
+                        if ak == _ZERO:          # a ReLU's zero adds nothing (about half of them)
+                            continue
                         for j in range(C2):
                             c[j] += hid_t[k, j] * ak
                     for j in range(C2):

@@ -298,6 +298,31 @@ def test_query_renders_sample_with_the_query_strata(box_scene):
     assert not np.array_equal(fused["rgb"], train_strata["rgb"])
 
 
+def test_query_render_skips_only_the_density_grids_empty_cells(box_scene):
+    """With the density grid (occupancy_voxel), a query render skips the samples in cells
+    whose eight nodes are all below render_skip_density: at the default nearly every pixel
+    is the unskipped render's, and at a density above every node everything is skipped
+    (the background alone)."""
+    import dataclasses
+
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), occupancy_voxel=0.1)
+    nerf.train(60)
+    X = _views(0.4, 0.0, 1, radius=3.0)[0]
+    full = dataclasses.replace(nerf.cfg, render_skip_density=0.0)
+    skip = dataclasses.replace(nerf.cfg, render_skip_density=1e-3)
+    everything = dataclasses.replace(nerf.cfg, render_skip_density=1e9)
+    out = {}
+    for name, cfg in (("full", full), ("skip", skip), ("everything", everything)):
+        nerf.cfg = cfg
+        out[name] = nerf.render(CAM, X)
+    assert np.isfinite(out["full"]["depth"]).mean() > 0.1
+    diff = np.abs(out["full"]["rgb"].astype(int) - out["skip"]["rgb"].astype(int)).max(axis=-1)
+    assert (diff > 2).mean() < 1e-3
+    bg = np.round(np.array(nerf.cfg.background) * 255).astype(int)
+    assert np.all(np.abs(out["everything"]["rgb"].astype(int) - bg) <= 1)
+    assert not np.isfinite(out["everything"]["depth"]).any()
+
+
 def test_a_depth_only_render_has_the_depth_of_the_full_render(box_scene):
     """render(..., color=False) (the per-step curve's meshes) skips the colour branch: the
     depth is the full render's to the bit, the colour only the background over the
