@@ -225,6 +225,8 @@ def nerf_depth_guess(volume, camera, X_WC):
 
 
 MESH_RENDER_SCALE = 0.5  # the NeRF renders its fused-depth mesh at half the keyframes' resolution
+MESH_DEPTH = "median"   # ... reports each pixel's median depth (Nerf.render's depth) ...
+MESH_DEPTH_UPSAMPLE = 2  # ... and fuses it upsampled this much (fine_tsdf.upsample_depth)
 
 
 def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
@@ -232,7 +234,8 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
     """The NeRF's surface as a mesh.
 
     ``fused_depth`` (default): the NeRF's own depth and colour rendered at the keyframes'
-    poses (at ``render_scale`` of their resolution) and fused into a fine TSDF at the
+    poses (at ``render_scale`` of their resolution; the median depth, upsampled
+    ``MESH_DEPTH_UPSAMPLE`` times where it is smooth) and fused into a fine TSDF at the
     scene's fine voxel (coarser for coarse images: ``fusion_voxel``; as nerfstudio's ``ns-export tsdf`` does): the surface the field
     renders, without the floaters an iso-surface keeps, and defined indoors, where the
     density that renders the walls may never cross a fixed level.
@@ -249,7 +252,8 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
         return nerf.mesh(lo - margin, hi + margin, resolution)
     if method != "fused_depth":
         raise ValueError(f"nerf mesh method must be 'fused_depth' or 'density', got '{method}'")
-    from gainfield.fine_tsdf import FineTsdf, fusion_voxel
+    from gainfield.camera import CameraModel
+    from gainfield.fine_tsdf import FineTsdf, fusion_voxel, upsample_depth
 
     if not keyframes:
         import trimesh
@@ -258,11 +262,14 @@ def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
     margin = evaluation_margin(lo, hi)
     voxel = fusion_voxel(scene, keyframes[0].camera().scaled(render_scale))
     tsdf = FineTsdf(lo, hi, voxel, depth_max=scene.config.camera.depth_max, margin=margin)
+    f = MESH_DEPTH_UPSAMPLE
     for kf in keyframes:
         cam = kf.camera().scaled(render_scale)
-        out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC), color=colour)
+        out = nerf.render(cam, kf.X_WC, depth_guess=nerf_depth_guess(volume, cam, kf.X_WC), color=colour,
+                          depth=MESH_DEPTH)
         rgb = out["rgb"] if colour else np.full_like(out["rgb"], 128)
-        tsdf.integrate(rgb, out["depth"], cam, kf.X_WC)
+        fused_cam = CameraModel(cam.width * f, cam.height * f, cam.fov_y)
+        tsdf.integrate(rgb.repeat(f, axis=0).repeat(f, axis=1), upsample_depth(out["depth"], f), fused_cam, kf.X_WC)
     return tsdf.mesh()
 
 
@@ -313,6 +320,8 @@ def evaluate_nerf(ev: Evaluation, nerf, volume, keyframes, mesh_method: str = "f
         from gainfield.fine_tsdf import fusion_voxel
 
         record["mesh_voxel_m"] = fusion_voxel(ev.scene, keyframes[0].camera().scaled(MESH_RENDER_SCALE))
+        record.update(mesh_render_scale=MESH_RENDER_SCALE, mesh_depth=MESH_DEPTH,
+                      mesh_depth_upsample=MESH_DEPTH_UPSAMPLE)
     if "uncertainty_error_spearman" in images:
         record["uncertainty_error_spearman"] = images["uncertainty_error_spearman"]
     return record, mesh

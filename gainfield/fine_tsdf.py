@@ -184,6 +184,45 @@ class MeshRenderer:
         return rgb.reshape(H, W, 3), depth.reshape(H, W)
 
 
+def _taps(n: int, factor: int):
+    """Bilinear taps of an axis of n pixels upsampled by ``factor``: the lower neighbour
+    (n * factor,), the upper one and the upper one's weight (pixel centres at integers;
+    clamped at the borders)."""
+    x = (np.arange(n * factor) - 0.5 * (factor - 1)) / factor
+    x = np.clip(x, 0.0, n - 1)
+    lo = np.minimum(np.floor(x).astype(np.int64), max(n - 2, 0))
+    return lo, np.minimum(lo + 1, n - 1), (x - lo)
+
+
+def upsample_depth(depth: np.ndarray, factor: int, rel: float = 0.03) -> np.ndarray:
+    """A depth image (H, W) at ``factor`` times its resolution (the same field of view:
+    ``CameraModel(W * factor, H * factor, fov_y)``): bilinear where the four pixels around
+    a new one are finite and agree within ``rel`` of the nearest depth, the nearest pixel's
+    depth elsewhere (at a depth edge or a hole: no point is invented between a surface and
+    what is behind it).  Fusing it puts each voxel's projection between the rendered rays
+    rather than on the nearest one, which a coarse render would otherwise quantise to its
+    pixel footprint."""
+    d = np.asarray(depth, np.float32)
+    if factor == 1:
+        return d.copy()
+    if factor < 1 or int(factor) != factor:
+        raise ValueError(f"upsample_depth: factor must be a positive integer, got {factor}")
+    H, W = d.shape
+    y0, y1, ty = _taps(H, int(factor))
+    x0, x1, tx = _taps(W, int(factor))
+    q = [d[np.ix_(y, x)] for y in (y0, y1) for x in (x0, x1)]   # 00, 01, 10, 11
+    ty, tx = ty[:, None].astype(np.float32), tx[None, :].astype(np.float32)
+    fin = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
+    qz = [np.where(fin, v, 0.0) for v in q]
+    lin = ((1 - ty) * ((1 - tx) * qz[0] + tx * qz[1]) + ty * ((1 - tx) * qz[2] + tx * qz[3]))
+    lo_ = np.minimum(np.minimum(qz[0], qz[1]), np.minimum(qz[2], qz[3]))
+    hi_ = np.maximum(np.maximum(qz[0], qz[1]), np.maximum(qz[2], qz[3]))
+    smooth = fin & (hi_ - lo_ <= rel * lo_)
+    yn = np.where(ty[:, 0] < 0.5, y0, y1)
+    xn = np.where(tx[0] < 0.5, x0, x1)
+    return np.where(smooth, lin, d[np.ix_(yn, xn)]).astype(np.float32)
+
+
 def default_fine_voxel(scene) -> float:
     """The scene's fine-TSDF voxel: its YAML's ``fine_voxel``, else l_res / 10."""
     v = getattr(scene.config, "fine_voxel", 0.0) or 0.0

@@ -308,14 +308,16 @@ class TriPlaneField(nn.Module):
         return self._compiled_query(x) and not self.warped
 
     def render_query(self, o: torch.Tensor, d: torch.Tensor, guess: torch.Tensor, cfg: NerfConfig,
-                     background: torch.Tensor, color: bool = True, grid: torch.Tensor | None = None):
+                     background: torch.Tensor, color: bool = True, grid: torch.Tensor | None = None,
+                     median: bool = False):
         """Queries on the CPU: rgb (R, 3), depth (R,), variance (R,) and opacity (R,) of rays
         o + z d (R, 3) sampled as ``sample_depths(guess, cfg, None)``, one compiled pass a
         ray (:func:`gainfield.query_render.render`): what ``render_rays(...,
         min_weight=cfg.render_min_weight)`` gives, within ``render_min_weight`` of the opacity
         (a ray stops once its transmittance is below it).  With ``grid`` (Nz, Ny, Nx), the
         field's density at nodes spanning its box, a sample in a cell whose eight nodes are
-        all below ``cfg.render_skip_density`` is skipped as empty."""
+        all below ``cfg.render_skip_density`` is skipped as empty.  ``median``: the depth is
+        :func:`median_depth`'s (inf where the opacity never reaches one half)."""
         from gainfield import query_render
 
         def t(layer):
@@ -335,7 +337,7 @@ class TriPlaneField(nn.Module):
             *t(self.color_hidden), *t(self.color_head), np.float32(self.min_variance),
             np.float32(cfg.render_min_weight), f32(background), bool(color), rgb, depth, variance, opacity,
             np.zeros((2, 2, 2), np.float32) if grid is None else f32(grid),
-            np.float32(0.0 if grid is None else cfg.render_skip_density))
+            np.float32(0.0 if grid is None else cfg.render_skip_density), bool(median))
         return (torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(variance),
                 torch.from_numpy(opacity))
 
@@ -537,6 +539,17 @@ def add_tv_gradient(planes, weight: float, compiled: bool | None = None) -> floa
             plane.grad.narrow(dim, 1, n - 1).add_(diff)
             plane.grad.narrow(dim, 0, n - 1).sub_(diff)
     return total
+
+
+DEPTHS = ("expected", "median")
+
+
+def median_depth(weights: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The depth (R,) of the first sample at which a ray's accumulated weight reaches one
+    half (weights, z: (R, S)); the last sample's where it never does (an opacity below one
+    half, which a render reports as no surface)."""
+    idx = (weights.cumsum(dim=1) < 0.5).sum(dim=1).clamp(max=z.shape[1] - 1)
+    return z.gather(1, idx[:, None])[:, 0]
 
 
 def render_rays(field: TriPlaneField, origins: torch.Tensor, dirs: torch.Tensor,
@@ -748,7 +761,7 @@ class Nerf:
     @torch.no_grad()
     def render(self, camera: CameraModel, X_WC: np.ndarray, depth_guess: np.ndarray | None = None,
                chunk: int = 8192, refine: bool = True, color: bool = True,
-               compiled: bool | None = None) -> dict:
+               compiled: bool | None = None, depth: str = "expected") -> dict:
         """Rendered rgb (H, W, 3) uint8, depth (H, W) float32 and variance (H, W) of a view.
 
         ``depth_guess`` (H, W) places the surface samples (e.g. the TSDF's ray cast), or is
@@ -757,12 +770,14 @@ class Nerf:
         pass of ``refine_samples`` stratified samples finds the field's own depth, which
         replaces the guess where the field is opaque there (hierarchical sampling: a coarse
         map's error cannot hide the surface the NeRF learned).
+        ``depth``: ``expected`` (the weights' mean depth) or ``median`` (:func:`median_depth`:
+        the surface a mesh fuses, not pulled by a faint floater in front or a wall behind).
         """
         v, u = np.mgrid[0:camera.height, 0:camera.width]
         g = depth_guess if depth_guess is None or callable(depth_guess) else \
             np.asarray(depth_guess, np.float32).ravel()
         out = self.render_pixels(camera, X_WC, u.ravel(), v.ravel(), g, chunk=chunk, refine=refine,
-                                 color=color, compiled=compiled)
+                                 color=color, compiled=compiled, depth=depth)
         H, W = camera.height, camera.width
         return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
                 "variance": out["variance"].reshape(H, W)}
@@ -770,20 +785,24 @@ class Nerf:
     @torch.no_grad()
     def render_pixels(self, camera: CameraModel, X_WC: np.ndarray, u: np.ndarray, v: np.ndarray,
                       depth_guess: np.ndarray | None = None, chunk: int = 8192,
-                      refine: bool = True, color: bool = True, compiled: bool | None = None) -> dict:
+                      refine: bool = True, color: bool = True, compiled: bool | None = None,
+                      depth: str = "expected") -> dict:
         """:meth:`render` for the pixels (u, v) only (flat arrays: rgb (N, 3) uint8,
         depth (N,), variance (N,)); ``depth_guess`` (N,) for those pixels, or a function
         ``(u, v) -> depths`` asked only for the pixels where the field's own depth search
         (``refine``) found no surface.
         ``color=False``: the depth only (the same depth; no colour branch, rgb the background
         over the transparent part, variance zero)."""
+        if depth not in DEPTHS:
+            raise ValueError(f"Nerf.render: depth must be one of {', '.join(DEPTHS)}, got '{depth}'")
+        median = depth == "median"
         u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
         o, d = camera_rays(camera, X_WC, u, v)
         n = len(o)
         lazy = callable(depth_guess)
         g = (np.full(n, np.inf, np.float32) if depth_guess is None or lazy
              else np.asarray(depth_guess, np.float32).ravel())
-        rgb, depth, var = [], [], []
+        rgb, depths, var = [], [], []
         qcfg = self.query_config()
         fused = (compiled is not False and qcfg.render_min_weight > 0 and qcfg.weighted_uncertainty
                  and self.field.fused_query(torch.empty(0, 3, device=self.device)))
@@ -802,17 +821,19 @@ class Nerf:
             if fused:
                 grid = (self.density_grid()[0, 0] if qcfg.occupancy_voxel > 0 and qcfg.render_skip_density > 0
                         else None)
-                c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color, grid)
+                c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color, grid,
+                                                              median)
             else:
                 out = render_rays(self.field, oo, dd, sample_depths(gg, qcfg, None),
                                   self.background, qcfg.weighted_uncertainty, qcfg.render_min_weight,
                                   color=color or qcfg.render_min_weight <= 0)
-                c, dep, vv, opacity = out.rgb, out.depth, out.variance, out.opacity
+                c, vv, opacity = out.rgb, out.variance, out.opacity
+                dep = median_depth(out.weights, out.z) if median else out.depth
             rgb.append(c.cpu())
-            depth.append(torch.where(opacity > 0.5, dep, torch.full_like(dep, float("inf"))).cpu())
+            depths.append(torch.where(opacity > 0.5, dep, torch.full_like(dep, float("inf"))).cpu())
             var.append(vv.cpu())
         rgb = (torch.cat(rgb).clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
-        return {"rgb": rgb, "depth": torch.cat(depth).numpy().astype(np.float32),
+        return {"rgb": rgb, "depth": torch.cat(depths).numpy().astype(np.float32),
                 "variance": torch.cat(var).numpy()}
 
     def query_config(self) -> NerfConfig:

@@ -12,6 +12,9 @@ sample inside the field's box, composites, runs the colour layers (reusing the t
 activations) only where the weight passes ``min_weight``, and stops once the transmittance
 is below ``min_weight``: every later sample has a smaller weight, so it would add no colour,
 and its share of the opacity and the depth is below ``min_weight`` (the render's tolerance).
+The depth is the expected one (the weights' mean depth), or with ``median`` the depth of the
+first sample at which the accumulated weight reaches one half (inf where it never does): a
+surface's depth that a faint floater in front or a wall behind does not pull.
 The weights are torch's: alpha = 1 - exp(-rho delta), T the running product of
 (1 - alpha + 1e-10), delta the next sample's distance (1 mm after the last) times |d|.
 Each ray is independent, so the result does not depend on how the rays are split among
@@ -31,6 +34,7 @@ from gainfield.plane_sample import _taps
 _ONE = np.float32(1.0)
 _TWO = np.float32(2.0)
 _ZERO = np.float32(0.0)
+_HALF = np.float32(0.5)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -65,11 +69,12 @@ def _depths(zbuf, guess, near, far, nc, ns, band):
 @numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
            trunk_t, trunk_b, dens_w, dens_b, hid_t, hid_b, head_t, head_b, min_variance,
-           min_weight, bg, color, rgb, depth, variance, opacity, grid, skip_below):
+           min_weight, bg, color, rgb, depth, variance, opacity, grid, skip_below, median=False):
     """Composites rays ``o + z d`` (R, 3) each with its depth guess (R,) (inf: none) through
     the field of ``planes`` (a tuple of (H, W, C) arrays, three a level, in the field's
     order) over the box [lo, hi] and its layers (``*_t`` weights transposed): writes rgb
-    (R, 3) with the background ``bg`` over the transparent part, the expected depth (R,),
+    (R, 3) with the background ``bg`` over the transparent part, the expected depth (R,)
+    (``median``: the median depth, see the module's note),
     the composited colour variance (R,) and the opacity (R,).  ``color`` False: no colour
     branch (rgb the background over the transparent part, variance zero).  ``skip_below`` >
     0: a sample in a cell of ``grid`` (Nz, Ny, Nx; the field's density at nodes spanning the
@@ -100,6 +105,7 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
             acc_v = _ZERO
             acc_w = _ZERO
             acc_z = _ZERO
+            med = np.float32(np.inf)
             for s in range(S):
                 if min_weight > 0 and T < min_weight:
                     break
@@ -162,6 +168,8 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
                 alpha = _ONE - math.exp(-rho * delta)
                 w = alpha * T
                 T = T * (_ONE - alpha + np.float32(1e-10))
+                if median and acc_w < _HALF and acc_w + w >= _HALF:
+                    med = z
                 acc_w += w
                 acc_z += w * z
                 if color and w > min_weight:
@@ -187,7 +195,7 @@ def render(planes, channels, lo, hi, o, d, guess, near, far, nc, ns, band,
                     sv = out[3]
                     acc_v += w * ((sv if sv > 20.0 else math.log1p(math.exp(sv))) + min_variance)
             opacity[r] = acc_w
-            depth[r] = acc_z / max(acc_w, np.float32(1e-6))
+            depth[r] = med if median else acc_z / max(acc_w, np.float32(1e-6))
             rest = _ONE - acc_w
             rgb[r, 0] = acc_r + rest * bg[0]
             rgb[r, 1] = acc_g + rest * bg[1]

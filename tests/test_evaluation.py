@@ -233,7 +233,7 @@ class _TruthModel:
     def __init__(self, scene):
         self.scene, self.renders = scene, 0
 
-    def render(self, camera, X, depth_guess=None, color=True):
+    def render(self, camera, X, depth_guess=None, color=True, depth="expected"):
         from gainfield.rendering import GroundTruthRenderer
 
         self.renders += 1
@@ -348,3 +348,30 @@ def test_fusion_voxel_keeps_the_fine_voxel_at_full_size_and_coarsens_for_small_i
     assert fusion_voxel(scene, small) == pytest.approx(expected)
     if name == "cabin":
         assert fusion_voxel(scene, small.scaled(0.5)) > 3 * default_fine_voxel(scene)  # its NeRF mesh
+
+
+def test_upsampled_depth_is_bilinear_on_smooth_surfaces_and_nearest_at_edges_and_holes():
+    """upsample_depth: a tilted plane's depth (linear in the pixel) upsampled is the plane's
+    depth at the new pixel centres (inside the border); at a depth edge the new pixels take
+    the nearest pixel's depth (no point between the surface and what is behind); a hole
+    (inf) stays a hole; factor 1 is a copy; a fractional factor is refused."""
+    from gainfield.fine_tsdf import upsample_depth
+
+    H, W, f = 6, 8, 2
+    v, u = np.mgrid[0:H, 0:W].astype(np.float32)
+    plane = 2.0 + 0.01 * u + 0.005 * v
+    up = upsample_depth(plane, f)
+    V, U = np.mgrid[0:H * f, 0:W * f].astype(np.float32)
+    want = 2.0 + 0.01 * (U - 0.5) / f + 0.005 * (V - 0.5) / f
+    inner = (slice(1, -1), slice(1, -1))
+    assert up.shape == (H * f, W * f)
+    assert np.allclose(up[inner], want[inner], atol=1e-6)
+    step = np.where(u < 4, 2.0, 5.0).astype(np.float32)
+    step[0, 0] = np.inf
+    up = upsample_depth(step, f)
+    assert set(np.unique(up[np.isfinite(up)]).tolist()) == {2.0, 5.0}   # nothing in between
+    assert np.array_equal(up[:, :8] == 2.0, np.isfinite(up[:, :8])) and np.all(up[:, 8:] == 5.0)
+    assert np.isinf(up[:2, :2]).all() and np.isfinite(up[2:, :8]).all()
+    assert np.array_equal(upsample_depth(step, 1), step)
+    with pytest.raises(ValueError, match="factor must be a positive integer, got 1.5"):
+        upsample_depth(step, 1.5)

@@ -276,6 +276,54 @@ def test_fused_query_render_is_the_torch_render(box_scene):
     assert torch.allclose(rgb, full.rgb, atol=2e-6) and torch.allclose(opacity, full.opacity, atol=2e-6)
 
 
+def test_median_depth_is_where_the_accumulated_weight_reaches_one_half(box_scene):
+    """median_depth on known weights (a faint layer in front of a wall: the expected depth
+    is pulled forward, the median is the wall's), and the compiled render's median equals
+    torch's at the same samples (the first sample at which the running weight reaches 0.5;
+    inf on the compiled pass where the opacity stays below one half, which a render reports
+    as no surface)."""
+    import dataclasses
+
+    from gainfield.nerf import median_depth
+
+    z = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 4.0]])
+    w = torch.tensor([[0.3, 0.0, 0.7, 0.0], [0.0, 0.5, 0.5, 0.0], [0.1, 0.1, 0.1, 0.0]])
+    assert median_depth(w, z).tolist() == [3.0, 2.0, 4.0]
+    assert float((w[0] * z[0]).sum()) < 2.5                       # the expected depth: pulled
+    nerf, o, d, _ = _trained_query_rays(box_scene)
+    guess = torch.full((len(o),), 3.0)
+    guess[::3] = float("inf")
+    cfg = dataclasses.replace(nerf.cfg, n_coarse=12, n_surface=20, render_min_weight=1e-30)
+    with torch.no_grad():
+        ref = render_rays(nerf.field, o, d, sample_depths(guess, cfg, None), nerf.background, True)
+        _, mean, _, opacity = nerf.field.render_query(o, d, guess, cfg, nerf.background)
+        _, med, _, opacity_m = nerf.field.render_query(o, d, guess, cfg, nerf.background, median=True)
+    assert torch.equal(opacity, opacity_m)
+    seen = opacity > 0.5 + 1e-4                                    # off the rounding of a tie
+    assert int(seen.sum()) > 30 and (~seen).any()
+    want = median_depth(ref.weights, ref.z)
+    assert float((med[seen] - want[seen]).abs().max()) < 1e-5
+    assert not torch.equal(med[seen], mean[seen])
+    assert bool(torch.isinf(med[opacity < 0.5 - 1e-4]).all())
+
+
+def test_render_reports_the_median_depth_on_both_paths(box_scene):
+    """Nerf.render(depth="median") on the compiled pass and on torch's: the same depths, the
+    same pixels without a surface as the expected depth's; an unknown depth is refused."""
+    nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4))
+    nerf.train(60)
+    X = _views(0.4, 0.0, 1, radius=3.0)[0]
+    mean = nerf.render(CAM, X)
+    fused, torch_path = nerf.render(CAM, X, depth="median"), nerf.render(CAM, X, depth="median", compiled=False)
+    assert np.array_equal(np.isfinite(fused["depth"]), np.isfinite(mean["depth"]))
+    assert np.array_equal(fused["rgb"], mean["rgb"])
+    both = np.isfinite(fused["depth"]) & np.isfinite(torch_path["depth"])
+    assert both.mean() > 0.99 * np.isfinite(fused["depth"]).mean() > 0.1
+    assert np.median(np.abs(fused["depth"][both] - torch_path["depth"][both])) < 1e-3
+    with pytest.raises(ValueError, match="depth must be one of expected, median, got 'mode'"):
+        nerf.render(CAM, X, depth="mode")
+
+
 def test_query_renders_sample_with_the_query_strata(box_scene):
     """Nerf.render samples with query_coarse / query_surface strata (0: the training's), on
     the compiled pass and on torch's alike."""
