@@ -226,7 +226,7 @@ def nerf_depth_guess(volume, camera, X_WC):
 
 MESH_RENDER_SCALE = 0.5  # the NeRF renders its fused-depth mesh at half the keyframes' resolution
 MESH_DEPTH = "median"   # ... reports each pixel's median depth (Nerf.render's depth) ...
-MESH_DEPTH_UPSAMPLE = 2  # ... and fuses it upsampled this much (fine_tsdf.upsample_depth)
+MESH_DEPTH_UPSAMPLE = 4  # ... and fuses it upsampled this much (fine_tsdf.upsample_depth)
 
 
 def nerf_mesh(nerf, scene, volume, keyframes, method: str = "fused_depth",
