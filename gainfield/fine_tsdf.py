@@ -197,7 +197,7 @@ def _taps(n: int, factor: int):
 def upsample_depth(depth: np.ndarray, factor: int, rel: float = 0.03) -> np.ndarray:
     """A depth image (H, W) at ``factor`` times its resolution (the same field of view:
     ``CameraModel(W * factor, H * factor, fov_y)``): bilinear where the four pixels around
-    a new one are finite and agree within ``rel`` of the nearest depth, the nearest pixel's
+    a new one are finite and span less than ``rel`` of the smallest of them, the nearest pixel's
     depth elsewhere (at a depth edge or a hole: no point is invented between a surface and
     what is behind it).  Fusing it puts each voxel's projection between the rendered rays
     rather than on the nearest one, which a coarse render would otherwise quantise to its
