@@ -806,6 +806,9 @@ class Nerf:
         qcfg = self.query_config()
         fused = (compiled is not False and qcfg.render_min_weight > 0 and qcfg.weighted_uncertainty
                  and self.field.fused_query(torch.empty(0, 3, device=self.device)))
+        # the empty-cell skip's grid: the depth search's, built once per model version
+        grid = (self.density_grid()[0, 0] if fused and qcfg.occupancy_voxel > 0 and qcfg.render_skip_density > 0
+                else None)
         for a in range(0, n, chunk):
             oo = torch.from_numpy(np.ascontiguousarray(o[a:a + chunk])).to(self.device)
             dd = torch.from_numpy(np.ascontiguousarray(d[a:a + chunk])).to(self.device)
@@ -819,8 +822,6 @@ class Nerf:
                     fill = np.asarray(depth_guess(u[a:a + chunk][idx], v[a:a + chunk][idx]), np.float32)
                     gg[need] = torch.from_numpy(fill).to(self.device)
             if fused:
-                grid = (self.density_grid()[0, 0] if qcfg.occupancy_voxel > 0 and qcfg.render_skip_density > 0
-                        else None)
                 c, dep, vv, opacity = self.field.render_query(oo, dd, gg, qcfg, self.background, color, grid,
                                                               median)
             else:
