@@ -627,22 +627,14 @@ _NEIGHBOURS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k 
                         if (i, j, k) != (0, 0, 0)], float)
 
 
-def _clearance(vol: TsdfVolume, pts: np.ndarray) -> np.ndarray:
-    """Distance (m) from each point's voxel to the nearest occupied voxel (0 outside)."""
-    from scipy import ndimage
-
-    key = ("clearance", vol.version)
-    cache = getattr(vol, "_planner_clearance", None)
-    if cache is None or cache[0] != key:
-        occ = vol.states() == OCCUPIED
-        dist = (ndimage.distance_transform_edt(~occ, sampling=vol.voxel_size) if occ.any()
-                else np.full(occ.shape, np.inf))
-        cache = (key, dist)
-        vol._planner_clearance = cache
+def _clearance(vol: TsdfVolume, pts: np.ndarray, inflation: float) -> np.ndarray:
+    """How far (m) each point's voxel lies outside the space blocked at ``inflation``
+    (:meth:`TsdfVolume.clearance_margin`; -inf outside the volume)."""
+    margin = vol.clearance_margin(inflation)
     idx, inside = vol.index_of(np.atleast_2d(pts))
-    out = np.zeros(len(idx))
+    out = np.full(len(idx), -np.inf)
     i = idx[inside]
-    out[inside] = cache[1][i[:, 0], i[:, 1], i[:, 2]]
+    out[inside] = margin[i[:, 0], i[:, 1], i[:, 2]]
     return out
 
 
@@ -656,7 +648,7 @@ def edges_free(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float,
     if escape is not None and np.any(escape):
         k = np.flatnonzero(escape)
         out[k] = vol.segments_free(a[k], b[k], 0.0) & (
-            _clearance(vol, b[k]) >= _clearance(vol, a[k]) - 1e-9)
+            _clearance(vol, b[k], inflation) >= _clearance(vol, a[k], inflation) - 1e-9)
     return out
 
 
@@ -723,7 +715,8 @@ def informative_astar(vol: TsdfVolume, p_s, p_g, gain, cfg: PlannerConfig, lo, h
             free[inside] = vol.segments_free(np.repeat(p[None], inside.sum(), 0), pts[inside],
                                              radius)
             if radius == 0.0:  # ... but only towards lower inflation, never deeper in
-                free[inside] &= _clearance(vol, pts[inside]) >= _clearance(vol, p[None])[0] - 1e-9
+                free[inside] &= (_clearance(vol, pts[inside], cfg.inflation)
+                                 >= _clearance(vol, p[None], cfg.inflation)[0] - 1e-9)
         if not free.any():
             continue
         cand = [k for k, f in zip(nbr_keys, free) if f]

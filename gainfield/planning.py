@@ -28,7 +28,7 @@ subclass).  A minimal planner::
             vol, p = request.occupancy, request.position
             for _ in range(100):             # a free point within 1 m, reachable in a line
                 q = np.clip(p + rng.uniform(-1, 1, 3), self.setup.flight_lo, self.setup.flight_hi)
-                if vol.segments_free(p[None], q[None], self.setup.planning.inflation)[0]:
+                if self.free_segment(vol, p, q):
                     view = View(q, *look_at(q, self.setup.scene_center))
                     return StepResult("ok", np.array([p, q]), [view], goal=view, reached_goal=True)
             return StepResult("no free view", np.array([p]), [])
@@ -125,6 +125,25 @@ class ViewPathPlanner:
 
     def plan(self, request: PlanRequest) -> StepResult:
         raise NotImplementedError(f"{type(self).__name__}.plan")
+
+    def free_segment(self, vol, a, b) -> bool:
+        """A segment a -> b (3,) the vehicle may fly in the occupancy map ``vol``: inside
+        the flight volume and free at the scene's inflation radius
+        (:meth:`gainfield.tsdf.TsdfVolume.free_at`: away from occupied and from unobserved
+        space).  From a start inside that margin (usual: the space behind the camera is
+        unobserved, and the map grows around the vehicle) free through empty voxels and
+        towards more clearance, as the gain-field planners leave such a start; otherwise
+        every segment from it would be blocked."""
+        from gainfield.planner import edges_free
+
+        lo = np.asarray(self.setup.flight_lo, float)
+        hi = np.asarray(self.setup.flight_hi, float)
+        inflation = float(self.setup.planning.inflation)
+        a, b = np.asarray(a, float)[None], np.asarray(b, float)[None]
+        if not np.all((b[0] >= lo - 1e-9) & (b[0] <= hi + 1e-9)):
+            return False
+        escape = ~vol.free_at(a, inflation)
+        return bool(edges_free(vol, a, b, inflation, escape)[0])
 
 
 def _gain_field(variant: str) -> Callable[[PlannerSetup], ViewPathPlanner]:

@@ -30,6 +30,12 @@ the truncation band behind thin structures that other views see past.  Pixels cl
 
 Occupancy: UNOBSERVED (never observed), OCCUPIED (surface evidence with sdf < half a
 voxel: the surface and the truncation band behind it), EMPTY (observed, not occupied).
+
+Free space for the vehicle's centre (:meth:`TsdfVolume.free_at` at an inflation radius r):
+EMPTY, farther than r from every OCCUPIED voxel and farther than min(r,
+``unobserved_inflation``) from every UNOBSERVED one.  Unobserved space may hold a surface
+anywhere in its voxel: the default (:func:`unobserved_inflation`) is the body radius plus
+one voxel.
 """
 
 from __future__ import annotations
@@ -90,7 +96,7 @@ class TsdfVolume:
     def __init__(self, lo, hi, voxel_size: float, truncation: float | None = None,
                  d_near: float = 0.5, d_far: float = 6.0,
                  point_to_plane: bool = True, carve_confidence: float = 0.3,
-                 camera_free_radius: float = 0.0):
+                 camera_free_radius: float = 0.0, unobserved_inflation: float = 0.0):
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         if voxel_size <= 0:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
@@ -104,12 +110,16 @@ class TsdfVolume:
         self.point_to_plane = bool(point_to_plane)
         self.carve_confidence = float(carve_confidence)
         self.camera_free_radius = float(camera_free_radius)
+        if unobserved_inflation < 0:
+            raise ValueError(f"unobserved_inflation must be >= 0 m, got {unobserved_inflation}")
+        self.unobserved_inflation = float(unobserved_inflation)
         self.tsdf = np.ones(tuple(self.dims), dtype=np.float32)
         self.weight = np.zeros(tuple(self.dims), dtype=np.float32)
         self.count = np.zeros(tuple(self.dims), dtype=np.uint16)
         self.version = 0
         self._state_cache: tuple[int, np.ndarray] | None = None
         self._inflated_cache: dict = {}
+        self._distance_cache: tuple | None = None
 
     # -- geometry of the grid -------------------------------------------------------------
     @property
@@ -207,22 +217,44 @@ class TsdfVolume:
         self._state_cache = (self.version, grid)
         return grid
 
-    def inflated(self, radius: float, unobserved_too: bool = False) -> np.ndarray:
-        """Boolean grid of voxels within ``radius`` (a ball) of an occupied voxel (and,
-        optionally, of an unobserved one): where the vehicle's centre must not go."""
-        key = (round(radius, 9), unobserved_too, self.version)
+    def distances(self) -> tuple[np.ndarray, np.ndarray]:
+        """(distance to the nearest OCCUPIED voxel, to the nearest UNOBSERVED one) for
+        each voxel centre, in metres between centres (inf where there is none); cached
+        per version."""
+        if self._distance_cache is not None and self._distance_cache[0] == self.version:
+            return self._distance_cache[1]
+        grid = self.states()
+        out = []
+        for state in (OCCUPIED, UNOBSERVED):
+            mask = grid == state
+            out.append(ndimage.distance_transform_edt(~mask, sampling=self.voxel_size)
+                       if mask.any() else np.full(mask.shape, np.inf))
+        self._distance_cache = (self.version, tuple(out))
+        return self._distance_cache[1]
+
+    def clearance_margin(self, radius: float, unobserved_blocked: bool = True) -> np.ndarray:
+        """Per voxel, how far (m) its centre lies outside the space blocked at inflation
+        ``radius``: the distance to occupied space less ``radius`` and (with
+        ``unobserved_blocked``) the distance to unobserved space less min(``radius``,
+        ``unobserved_inflation``), whichever is smaller.  <= 0: blocked."""
+        d_occ, d_unobs = self.distances()
+        margin = d_occ - radius
+        if unobserved_blocked and self.unobserved_inflation > 0 and radius > 0:
+            margin = np.minimum(margin, d_unobs - min(radius, self.unobserved_inflation))
+        return margin
+
+    def inflated(self, radius: float, unobserved_blocked: bool = True) -> np.ndarray:
+        """Boolean grid of the voxels where the vehicle's centre must not go at inflation
+        ``radius``: within ``radius`` (a ball) of an occupied voxel or (with
+        ``unobserved_blocked``) within min(``radius``, ``unobserved_inflation``) of an
+        unobserved one.  Radius 0: the occupied voxels alone."""
+        key = (round(radius, 9), bool(unobserved_blocked), self.version)
         if key in self._inflated_cache:
             return self._inflated_cache[key]
-        grid = self.states()
-        blocked = grid == OCCUPIED
-        if unobserved_too:
-            blocked = blocked | (grid == UNOBSERVED)
-        if radius <= 0 or not blocked.any():
-            out = blocked.copy()
+        if radius <= 0:
+            out = self.states() == OCCUPIED
         else:
-            # Distance (in metres) from each voxel centre to the nearest blocked centre.
-            dist = ndimage.distance_transform_edt(~blocked, sampling=self.voxel_size)
-            out = dist <= radius + 1e-9
+            out = self.clearance_margin(radius, unobserved_blocked) <= 1e-9
         self._inflated_cache = {key: out}
         return out
 
@@ -238,13 +270,14 @@ class TsdfVolume:
 
     def free_at(self, points: np.ndarray, radius: float = 0.0,
                 unobserved_blocked: bool = True) -> np.ndarray:
-        """True where a point is EMPTY and farther than ``radius`` from occupied space
-        (points outside the volume are never free)."""
+        """True where a point is EMPTY and outside the space :meth:`inflated` blocks at
+        ``radius`` (points outside the volume are never free).  ``unobserved_blocked``
+        off: unobserved space counts as free and is not inflated."""
         pts = np.atleast_2d(np.asarray(points, float))
         idx, inside = self.index_of(pts)
         out = np.zeros(len(pts), bool)
         i = idx[inside]
-        blocked = self.inflated(radius)
+        blocked = self.inflated(radius, unobserved_blocked)
         ok = ~blocked[i[:, 0], i[:, 1], i[:, 2]]
         if unobserved_blocked:
             ok &= self.states()[i[:, 0], i[:, 1], i[:, 2]] == EMPTY
@@ -443,15 +476,28 @@ def make_volume_factory(scene):
     """A function that returns a fresh, empty coarse TSDF for ``scene`` (a
     gainfield.scene.Scene): the flight volume and evaluation box, padded by a voxel, at
     ``planning.l_res``, with the scene's truncation, depth range and the camera's free
-    radius (:func:`camera_free_radius`)."""
+    radius (:func:`camera_free_radius`) and unobserved inflation
+    (:func:`unobserved_inflation`)."""
     p = scene.config.planning
     lo, hi = scene.flight_bounds()
     elo, ehi = scene.evaluation_bounds()
     lo = np.minimum(lo, elo) - p.l_res
     hi = np.maximum(hi, ehi) + p.l_res
     free_radius = camera_free_radius(scene)
+    unobserved = unobserved_inflation(scene)
     return lambda: TsdfVolume(lo, hi, p.l_res, p.truncation, p.d_n, p.d_f,
-                              camera_free_radius=free_radius)
+                              camera_free_radius=free_radius, unobserved_inflation=unobserved)
+
+
+def unobserved_inflation(scene) -> float:
+    """How far the vehicle's centre keeps from unobserved voxels: its body radius
+    (``scene.collision_radius``) plus one coarse voxel, as a surface may lie anywhere in
+    an unobserved voxel (up to half a diagonal from its centre) and the tracker strays a
+    little from the path.  Inflating only occupied space let childroom seed 2 plan a goal
+    one voxel from unobserved space above a bed: it collided there (clearance 0.122 m
+    against a 0.125 m body).  Never more than the occupied inflation (see
+    :meth:`TsdfVolume.inflated`)."""
+    return scene.collision_radius + float(scene.config.planning.l_res)
 
 
 def camera_free_radius(scene) -> float:

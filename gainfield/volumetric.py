@@ -127,19 +127,6 @@ class _VolumetricPlanner(ViewPathPlanner):
             return 0.0
         return float(look_at(p, self.center)[1])
 
-    def free_segment(self, vol, a, b) -> bool:
-        """A segment the vehicle may fly: inside the flight volume and free at the inflation
-        radius; from a start inside inflated space (the map can grow around the vehicle),
-        free through empty voxels and towards more clearance, as the gain-field planners
-        leave such a start (otherwise every segment from it is blocked and the tree dies)."""
-        from gainfield.planner import edges_free
-
-        a, b = np.asarray(a, float)[None], np.asarray(b, float)[None]
-        if not _in(b[0], self.lo, self.hi):
-            return False
-        escape = ~vol.free_at(a, self.inflation)
-        return bool(edges_free(vol, a, b, self.inflation, escape)[0])
-
 
 def _in(p, lo, hi) -> bool:
     return bool(np.all(p >= lo - 1e-9) and np.all(p <= hi + 1e-9))

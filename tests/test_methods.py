@@ -33,7 +33,7 @@ class RandomFreeViews(ViewPathPlanner):
         vol, p = request.occupancy, request.position
         for _ in range(200):
             q = np.clip(p + rng.uniform(-1, 1, 3), self.setup.flight_lo, self.setup.flight_hi)
-            if vol.segments_free(p[None], q[None], self.setup.planning.inflation)[0]:
+            if self.free_segment(vol, p, q):
                 view = View(q, *look_at(q, self.setup.scene_center))
                 return StepResult("ok", np.array([p, q]), [view], goal=view, reached_goal=True,
                                   extra={"keyframes_seen": len(request.keyframes)})

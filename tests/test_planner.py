@@ -466,6 +466,34 @@ def test_astar_leaves_inflated_space_around_the_start():
     assert not reached
 
 
+def test_goals_and_paths_keep_clear_of_unobserved_space_and_a_start_in_its_margin_leaves_it():
+    """Childroom seed 2 collided descending to a goal one voxel above unobserved space
+    (the bed's top, unseen, lay in it).  With ``unobserved_inflation`` the planner's free
+    space keeps that far from unobserved voxels: no candidate location inside the margin,
+    and A* from a start inside it climbs out along edges that never lose clearance."""
+    vol = hand_map()
+    unseen = vol.centers(np.argwhere(np.ones(tuple(vol.dims), bool)))[:, 2] < 0.5
+    vol.count[unseen.reshape(tuple(vol.dims))] = 0     # below z = 0.5: never observed
+    vol.unobserved_inflation = 0.2
+    vol.version += 1
+    planner = GainFieldPlanner(cfg(n_loc=60, l_s=2.5, inflation=0.4), CameraModel(20, 20), LO, HI,
+                               np.zeros(3), 6.0)
+    p_s = np.array([0.0, 0.0, 0.55])          # one voxel above the highest unobserved centre
+    assert not vol.free_at(p_s[None], 0.4)[0]
+    free = planner.free_locations(vol, p_s, 2.5)
+    assert len(free) > 100 and free[:, 2].min() > 0.45 + 0.2, "0.2 m above z = 0.45"
+    c = cfg(lambda_gain=0.0, ip_cost=False, inflation=0.4)
+    p_g = np.array([1.0, 1.0, 1.5])
+    path, reached, _ = informative_astar(vol, p_s, p_g, lambda p: np.zeros(len(p)), c, LO, HI)
+    assert reached and np.linalg.norm(path[-1] - p_g) < 1e-9
+    z = path[:, 2]
+    inside = np.flatnonzero(~vol.free_at(path, 0.4))
+    assert np.array_equal(inside, np.arange(len(inside))), "the margin only at the start"
+    assert np.all(np.diff(z[:len(inside) + 1]) > 0), "out of the margin, never deeper in"
+    # A goal inside the margin is not free: the planner cannot pick it.
+    assert not vol.free_at(np.array([[1.0, 1.0, 0.6]]), 0.4)[0]
+
+
 def test_planner_system_stops_a_mission_that_cannot_move_instead_of_spending_its_budget():
     """The planner system alone (FixValue in, Eval out): a core that reaches no goal and
     plans a path of zero length ends the plan with 'done: stuck' after three such steps;

@@ -139,6 +139,33 @@ def test_inflation_is_a_ball_of_the_radius():
     assert abs(blocked.sum() - expected) / expected < 0.1
 
 
+def test_unobserved_space_is_inflated_by_at_most_its_own_radius():
+    """Free space keeps min(r, unobserved_inflation) from unobserved voxels and r from
+    occupied ones; radius 0 and ``unobserved_blocked=False`` leave unobserved space alone."""
+    vol = TsdfVolume([-1, -1, -1], [1, 1, 1], 0.1, unobserved_inflation=0.2)
+    vol.count[:] = 1
+    vol.count[:, :, :5] = 0                      # z < -0.5: never observed
+    vol.version += 1
+    x = lambda z: np.array([[0.05, 0.05, z]])    # noqa: E731  voxel centres above it
+    # The nearest unobserved centre is at z = -0.55.
+    assert not vol.free_at(x(-0.35), 0.4)[0]     # 0.2 m: blocked (<= 0.2)
+    assert vol.free_at(x(-0.25), 0.4)[0]         # 0.3 m: free (only 0.2 m kept, not 0.4)
+    assert not vol.free_at(x(-0.45), 0.1)[0] and vol.free_at(x(-0.35), 0.1)[0]  # min(r, 0.2)
+    assert vol.free_at(x(-0.45), 0.0)[0]         # radius 0: every EMPTY voxel
+    assert vol.free_at(x(-0.45), 0.4, unobserved_blocked=False)[0]
+    margin = vol.clearance_margin(0.4)
+    i = vol.index_of(x(-0.25))[0][0]
+    assert margin[tuple(i)] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="unobserved_inflation"):
+        TsdfVolume([-1, -1, -1], [1, 1, 1], 0.1, unobserved_inflation=-0.1)
+    # Off by default (0): as before, only occupied space is inflated.
+    vol0 = TsdfVolume([-1, -1, -1], [1, 1, 1], 0.1)
+    vol0.count[:] = 1
+    vol0.count[:, :, :5] = 0
+    vol0.version += 1
+    assert vol0.free_at(x(-0.45), 0.4)[0]
+
+
 def test_segment_through_wall_is_blocked_and_through_doorway_is_not(tmp_path):
     scene = _wall_scene(tmp_path, doorway=True)
     vol = TsdfVolume([-3, -4, 0], [3, 4, 3], 0.1, truncation=0.3, d_near=0.2, d_far=8.0)
@@ -353,11 +380,13 @@ def test_a_frame_marks_free_only_the_vehicles_body_not_the_unseen_space_around_i
     from gainfield.camera import look_at, view_pose
     from gainfield.rendering import GroundTruthRenderer
     from gainfield.scene import load_scene
-    from gainfield.tsdf import camera_free_radius, make_volume_factory
+    from gainfield.tsdf import camera_free_radius, make_volume_factory, unobserved_inflation
 
     scene = load_scene("childroom")
     assert camera_free_radius(scene) == pytest.approx(0.125)
+    assert unobserved_inflation(scene) == pytest.approx(0.225)   # body 0.125 + a 0.1 m voxel
     vol = make_volume_factory(scene)()
+    assert vol.unobserved_inflation == pytest.approx(0.225)
     cam = scene.camera_model().scaled(0.25)
     p = np.array([-2.45, 1.05, 1.05])                   # 0.55 m above the bed's top (z 0.5)
     X = view_pose(p, *look_at(p, p + [1.0, 0.0, 0.0]))  # looking ahead, level
