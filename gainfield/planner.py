@@ -627,28 +627,32 @@ _NEIGHBOURS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k 
                         if (i, j, k) != (0, 0, 0)], float)
 
 
-def _clearance(vol: TsdfVolume, pts: np.ndarray, inflation: float) -> np.ndarray:
-    """How far (m) each point's voxel lies outside the space blocked at ``inflation``
-    (:meth:`TsdfVolume.clearance_margin`; -inf outside the volume)."""
-    margin = vol.clearance_margin(inflation)
-    idx, inside = vol.index_of(np.atleast_2d(pts))
-    out = np.full(len(idx), -np.inf)
-    i = idx[inside]
-    out[inside] = margin[i[:, 0], i[:, 1], i[:, 2]]
-    return out
+def _no_deeper(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float) -> np.ndarray:
+    """For escape edges a[k] -> b[k]: True where b lies no deeper than a in either part of
+    the blocked space (:meth:`TsdfVolume.margins`: occupied space's inflation, unobserved
+    space's margin) and does not enter a part that a is outside of."""
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    ia, in_a = vol.index_of(a)
+    ib, in_b = vol.index_of(b)
+    ok = in_a & in_b
+    for m in vol.margins(inflation):
+        ma = m[tuple(np.clip(ia, 0, vol.dims - 1).T)]
+        mb = m[tuple(np.clip(ib, 0, vol.dims - 1).T)]
+        ok &= mb >= np.minimum(ma, 0.0) - 1e-9
+    return ok
 
 
 def edges_free(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float,
                 escape: np.ndarray | None = None) -> np.ndarray:
     """Free edges a[k] -> b[k] at ``inflation``; where ``escape[k]`` (an edge from a node
     inside inflated space: the map can grow around the vehicle), free through empty voxels
-    alone and never towards less clearance (as A* leaves such a start)."""
+    alone and never deeper into the inflation of occupied space or the margin of unobserved
+    space, nor into one it is outside of (as A* leaves such a start)."""
     a, b = np.atleast_2d(a), np.atleast_2d(b)
     out = vol.segments_free(a, b, inflation)
     if escape is not None and np.any(escape):
         k = np.flatnonzero(escape)
-        out[k] = vol.segments_free(a[k], b[k], 0.0) & (
-            _clearance(vol, b[k], inflation) >= _clearance(vol, a[k], inflation) - 1e-9)
+        out[k] = vol.segments_free(a[k], b[k], 0.0) & _no_deeper(vol, a[k], b[k], inflation)
     return out
 
 
@@ -714,9 +718,9 @@ def informative_astar(vol: TsdfVolume, p_s, p_g, gain, cfg: PlannerConfig, lo, h
         if inside.any():
             free[inside] = vol.segments_free(np.repeat(p[None], inside.sum(), 0), pts[inside],
                                              radius)
-            if radius == 0.0:  # ... but only towards lower inflation, never deeper in
-                free[inside] &= (_clearance(vol, pts[inside], cfg.inflation)
-                                 >= _clearance(vol, p[None], cfg.inflation)[0] - 1e-9)
+            if radius == 0.0:  # ... but never deeper in (nor into the other margin)
+                free[inside] &= _no_deeper(vol, np.repeat(p[None], inside.sum(), 0), pts[inside],
+                                           cfg.inflation)
         if not free.any():
             continue
         cand = [k for k, f in zip(nbr_keys, free) if f]

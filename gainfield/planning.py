@@ -132,8 +132,8 @@ class ViewPathPlanner:
         (:meth:`gainfield.tsdf.TsdfVolume.free_at`: away from occupied and from unobserved
         space).  From a start inside that margin (usual: the space behind the camera is
         unobserved, and the map grows around the vehicle) free through empty voxels and
-        towards more clearance, as the gain-field planners leave such a start; otherwise
-        every segment from it would be blocked."""
+        never deeper into either margin, as the gain-field planners leave such a start;
+        otherwise every segment from it would be blocked."""
         from gainfield.planner import edges_free
 
         lo = np.asarray(self.setup.flight_lo, float)

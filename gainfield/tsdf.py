@@ -232,16 +232,22 @@ class TsdfVolume:
         self._distance_cache = (self.version, tuple(out))
         return self._distance_cache[1]
 
-    def clearance_margin(self, radius: float, unobserved_blocked: bool = True) -> np.ndarray:
-        """Per voxel, how far (m) its centre lies outside the space blocked at inflation
-        ``radius``: the distance to occupied space less ``radius`` and (with
-        ``unobserved_blocked``) the distance to unobserved space less min(``radius``,
-        ``unobserved_inflation``), whichever is smaller.  <= 0: blocked."""
+    def margins(self, radius: float, unobserved_blocked: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Per voxel, how far (m) its centre lies outside each part of the space blocked at
+        inflation ``radius``: (the distance to occupied space less ``radius``, the distance
+        to unobserved space less min(``radius``, ``unobserved_inflation``)); the second is
+        +inf where unobserved space is not inflated (``unobserved_blocked`` off, radius 0
+        or ``unobserved_inflation`` 0).  Either <= 0: blocked."""
         d_occ, d_unobs = self.distances()
-        margin = d_occ - radius
         if unobserved_blocked and self.unobserved_inflation > 0 and radius > 0:
-            margin = np.minimum(margin, d_unobs - min(radius, self.unobserved_inflation))
-        return margin
+            m_unobs = d_unobs - min(radius, self.unobserved_inflation)
+        else:
+            m_unobs = np.full(d_unobs.shape, np.inf)
+        return d_occ - radius, m_unobs
+
+    def clearance_margin(self, radius: float, unobserved_blocked: bool = True) -> np.ndarray:
+        """The smaller of :meth:`margins`: <= 0 where the vehicle's centre is blocked."""
+        return np.minimum(*self.margins(radius, unobserved_blocked))
 
     def inflated(self, radius: float, unobserved_blocked: bool = True) -> np.ndarray:
         """Boolean grid of the voxels where the vehicle's centre must not go at inflation

@@ -8,7 +8,7 @@ import pytest
 
 from gainfield.camera import CameraModel, view_pose
 from gainfield.planner import (VARIANTS, GainFieldPlanner, PlannerConfig, depth_weight,
-                               fit_gain_field, informative_astar, informative_rrt, r_squared, spearman)
+                               edges_free, fit_gain_field, informative_astar, informative_rrt, r_squared, spearman)
 from gainfield.tsdf import TsdfVolume
 from gainfield.planning import View
 
@@ -492,6 +492,29 @@ def test_goals_and_paths_keep_clear_of_unobserved_space_and_a_start_in_its_margi
     assert np.all(np.diff(z[:len(inside) + 1]) > 0), "out of the margin, never deeper in"
     # A goal inside the margin is not free: the planner cannot pick it.
     assert not vol.free_at(np.array([[1.0, 1.0, 0.6]]), 0.4)[0]
+
+
+def test_an_escape_from_the_unobserved_margin_never_enters_the_occupied_inflation():
+    """A start blocked only by unobserved space (below it) but outside a wall's inflation
+    may not leave towards the wall: an escape goes no deeper into either margin and enters
+    neither (the combined margin alone let cabin flights pass 0.53 m from the cabin inside
+    the 0.6 m inflation)."""
+    vol = hand_map(_solid_wall)
+    unseen = vol.centers(np.argwhere(np.ones(tuple(vol.dims), bool)))[:, 2] < 0.5
+    vol.count[unseen.reshape(tuple(vol.dims))] = 0
+    vol.unobserved_inflation = 0.2
+    vol.version += 1
+    a = np.array([[0.05, -0.65, 0.55]])     # wall centres at y = -0.05: 0.6 m, outside 0.4
+    assert not vol.free_at(a, 0.4)[0]       # ... but 0.1 m above unobserved space (z 0.45)
+    up, towards_wall, along = a + [0, 0, 0.2], a + [0, 0.3, 0], a + [0.3, 0, 0]
+    free = edges_free(vol, np.repeat(a, 3, 0), np.vstack([up, towards_wall, along]), 0.4,
+                      np.ones(3, bool))
+    assert free.tolist() == [True, False, True]
+    # Towards the wall the margins' minimum stays -0.1 (0.3 - 0.4 = 0.1 - 0.2): the combined
+    # margin allowed it.  Down from 0.2 m above unobserved space: deeper into its margin.
+    a2 = a + [0, 0, 0.1]
+    down = a                                # an EMPTY voxel
+    assert vol.state_at(down)[0] == 1 and not edges_free(vol, a2, down, 0.4, np.ones(1, bool))[0]
 
 
 def test_planner_system_stops_a_mission_that_cannot_move_instead_of_spending_its_budget():
