@@ -631,13 +631,8 @@ def _no_deeper(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float) 
     """For escape edges a[k] -> b[k]: True where b lies no deeper than a in either part of
     the blocked space (:meth:`TsdfVolume.margins`: occupied space's inflation, unobserved
     space's margin) and does not enter a part that a is outside of."""
-    a, b = np.atleast_2d(a), np.atleast_2d(b)
-    ia, in_a = vol.index_of(a)
-    ib, in_b = vol.index_of(b)
-    ok = in_a & in_b
-    for m in vol.margins(inflation):
-        ma = m[tuple(np.clip(ia, 0, vol.dims - 1).T)]
-        mb = m[tuple(np.clip(ib, 0, vol.dims - 1).T)]
+    ok = np.ones(len(np.atleast_2d(b)), bool)
+    for ma, mb in zip(vol.margins(inflation, points=a), vol.margins(inflation, points=b)):
         ok &= mb >= np.minimum(ma, 0.0) - 1e-9
     return ok
 

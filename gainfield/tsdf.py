@@ -232,13 +232,20 @@ class TsdfVolume:
         self._distance_cache = (self.version, tuple(out))
         return self._distance_cache[1]
 
-    def margins(self, radius: float, unobserved_blocked: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Per voxel, how far (m) its centre lies outside each part of the space blocked at
+    def margins(self, radius: float, unobserved_blocked: bool = True,
+                points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per voxel (or, given ``points`` (N, 3), at each point's voxel; -inf outside the
+        volume), how far (m) its centre lies outside each part of the space blocked at
         inflation ``radius``: (the distance to occupied space less ``radius``, the distance
         to unobserved space less min(``radius``, ``unobserved_inflation``)); the second is
         +inf where unobserved space is not inflated (``unobserved_blocked`` off, radius 0
         or ``unobserved_inflation`` 0).  Either <= 0: blocked."""
         d_occ, d_unobs = self.distances()
+        if points is not None:
+            idx, inside = self.index_of(np.atleast_2d(np.asarray(points, float)))
+            i = tuple(np.clip(idx, 0, self.dims - 1).T)
+            d_occ = np.where(inside, d_occ[i], -np.inf)
+            d_unobs = np.where(inside, d_unobs[i], -np.inf)
         if unobserved_blocked and self.unobserved_inflation > 0 and radius > 0:
             m_unobs = d_unobs - min(radius, self.unobserved_inflation)
         else:
