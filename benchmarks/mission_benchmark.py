@@ -23,7 +23,7 @@ from gainfield.diagrams.scenario import Scenario
 from gainfield.paper import paper_figures
 
 def unreachable_steps(result) -> int:
-    return sum(1 for s in result["steps"] if "unreachable" in s["status"])
+    return sum(1 for s in result["steps"] if s["status"].startswith("goal unreachable"))
 
 
 def main():

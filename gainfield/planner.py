@@ -272,36 +272,117 @@ class GainFieldPlanner(ViewPathPlanner):
             pts = pts[ok]
         return pts
 
-    def reachable_mask(self, vol: TsdfVolume, p_s: np.ndarray):
-        """Voxels of the inflated-free empty space connected (26-neighbours) to the vehicle:
-        where a goal can be reached.  A goal in another pocket of free space (behind a wall,
-        above a cupboard) cannot be, and sampling one cost the childroom 27 steps in place.
-        When the vehicle sits in inflated space (the map grew around it), the pocket of the
-        nearest free voxel within inflation + 2 voxels; None when there is none."""
+    def free_pockets(self, vol: TsdfVolume):
+        """(free, labels): the voxels whose centre the vehicle may occupy (EMPTY, outside the
+        blocked space at ``cfg.inflation``, inside the flight volume) and their pockets, the
+        face-connected (6-neighbour) components.  Face-adjacent free centres are joined by a
+        segment that lies in the two voxels, so a pocket holds a collision-free chain between
+        any two of its voxels (:meth:`pocket_path`).  One labelling per map version."""
         from scipy import ndimage
 
-        # One labelling per map version (the widening loop asks again with the same map).
-        if getattr(self, "_labels", (None,))[0] != (id(vol), vol.version):
+        key = (id(vol), vol.version, tuple(self.lo), tuple(self.hi))
+        if getattr(self, "_pockets", (None,))[0] != key:
             free = ~vol.inflated(self.cfg.inflation) & (vol.states() == EMPTY)
-            self._labels = ((id(vol), vol.version),
-                            ndimage.label(free, structure=np.ones((3, 3, 3), bool))[0])
-        labels = self._labels[1]
+            for axis in range(3):   # voxel centres outside the flight volume are not free
+                c = vol.origin[axis] + np.arange(vol.dims[axis]) * vol.voxel_size
+                inside = (c >= self.lo[axis] - 1e-9) & (c <= self.hi[axis] + 1e-9)
+                shape = [1, 1, 1]
+                shape[axis] = -1
+                free &= inside.reshape(shape)
+            labels = ndimage.label(free, structure=ndimage.generate_binary_structure(3, 1))[0]
+            self._pockets = (key, free, labels)
+        return self._pockets[1], self._pockets[2]
+
+    def pocket_entries(self, vol: TsdfVolume, p_s: np.ndarray) -> np.ndarray:
+        """Voxel indices (K, 3) of the vehicle's pocket where it enters it: its own voxel
+        when that is free; when it sits in blocked space (the map grew around it), the
+        voxels of the nearest free voxel's pocket within inflation + 2 voxels, nearest
+        first; empty when there is none."""
+        free, labels = self.free_pockets(vol)
         idx, inside = vol.index_of(np.asarray(p_s, float)[None])
         if not inside[0]:
-            return None
+            return np.zeros((0, 3), int)
         i = idx[0]
-        label = labels[i[0], i[1], i[2]]
-        if label == 0:
-            r = int(math.ceil(self.cfg.inflation / vol.voxel_size)) + 2
-            lo_i = np.maximum(i - r, 0)
-            hi_i = np.minimum(i + r + 1, vol.dims)
-            window = labels[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
-            cand = np.argwhere(window > 0)
-            if not len(cand):
+        if labels[i[0], i[1], i[2]] > 0:
+            return i[None]
+        r = int(math.ceil(self.cfg.inflation / vol.voxel_size)) + 2
+        lo_i = np.maximum(i - r, 0)
+        hi_i = np.minimum(i + r + 1, vol.dims)
+        window = labels[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
+        cand = np.argwhere(window > 0)
+        if not len(cand):
+            return np.zeros((0, 3), int)
+        dist = np.linalg.norm(cand + lo_i - i, axis=1)
+        label = window[tuple(cand[np.argmin(dist)])]
+        cand, dist = cand[window[tuple(cand.T)] == label], dist[window[tuple(cand.T)] == label]
+        return cand[np.argsort(dist, kind="stable")] + lo_i
+
+    def reachable_mask(self, vol: TsdfVolume, p_s: np.ndarray):
+        """The vehicle's pocket of free space (:meth:`free_pockets`): where a goal can be
+        reached.  A goal in another pocket (behind a wall, above a cupboard) cannot be, and
+        sampling one cost the childroom 27 steps in place.  None when the vehicle has none
+        (outside the map, or no free voxel near it)."""
+        entries = self.pocket_entries(vol, p_s)
+        if not len(entries):
+            return None
+        _, labels = self.free_pockets(vol)
+        return labels == labels[tuple(entries[0])]
+
+    def pocket_path(self, vol: TsdfVolume, p_s: np.ndarray, p_g: np.ndarray):
+        """A collision-free path p_s -> p_g through the vehicle's pocket, or None when p_g's
+        voxel lies outside it: the fallback when the search on its lattice misses a goal
+        the candidate filter admitted (passages one voxel wide join voxels but admit no
+        lattice edge; childroom seed 0 spent 4 steps so).  The shortest face-connected chain
+        of free voxel centres (scikit-image's minimum-cost path), then shortened greedily
+        to the farthest point each point reaches by a free segment.  From a start in
+        blocked space, the first edge goes to the nearest entry voxel it may escape to
+        (:func:`edges_free`) and is not shortened."""
+        from skimage.graph import MCP_Geometric
+
+        p_s, p_g = np.asarray(p_s, float), np.asarray(p_g, float)
+        entries = self.pocket_entries(vol, p_s)
+        if not len(entries):
+            return None
+        _, labels = self.free_pockets(vol)
+        label = labels[tuple(entries[0])]
+        g, inside = vol.index_of(p_g[None])
+        if not inside[0] or labels[tuple(g[0])] != label:
+            return None
+        inf = self.cfg.inflation
+        own, _ = vol.index_of(p_s[None])
+        blocked_start = labels[tuple(own[0])] != label   # (pocket_entries: the own voxel first)
+        if blocked_start:
+            ok = edges_free(vol, np.repeat(p_s[None], len(entries), 0), vol.centers(entries), inf,
+                            escape=np.ones(len(entries), bool))
+            if not ok.any():
                 return None
-            nearest = cand[np.argmin(np.linalg.norm(cand + lo_i - i, axis=1))]
-            label = window[tuple(nearest)]
-        return labels == label
+            entry = entries[int(np.argmax(ok))]
+        else:
+            entry = entries[0]
+        pocket = labels == label
+        box = np.argwhere(pocket)
+        b0, b1 = box.min(axis=0), box.max(axis=0) + 1
+        cost = np.where(pocket[b0[0]:b1[0], b0[1]:b1[1], b0[2]:b1[2]], 1.0, np.inf)
+        mcp = MCP_Geometric(cost, fully_connected=False)
+        mcp.find_costs([tuple(entry - b0)], [tuple(g[0] - b0)])
+        chain = np.asarray(mcp.traceback(tuple(g[0] - b0))) + b0
+        pts = np.vstack([p_s[None], vol.centers(chain), p_g[None]])
+        keep = np.ones(len(pts), bool)
+        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9
+        pts = pts[keep]
+        # Greedy shortening: from each kept point, the farthest later point in free line.
+        path, i = [pts[0]], 0
+        if blocked_start and len(pts) > 1:
+            path.append(pts[1])
+            i = 1
+        while i < len(pts) - 1:
+            later = pts[i + 1:]
+            ok = vol.segments_free(np.repeat(pts[i][None], len(later), 0), later, inf)
+            if not ok.any():
+                return None  # (face-adjacent centres are always joined: not expected)
+            i = i + 1 + int(np.flatnonzero(ok)[-1])
+            path.append(pts[i])
+        return np.array(path)
 
     def sample_locations(self, vol: TsdfVolume, p_s: np.ndarray):
         """(locations (N, 3), radius used); N = 0 when no empty space exists at all."""
@@ -535,12 +616,19 @@ class GainFieldPlanner(ViewPathPlanner):
                 path, reached, n = informative_rrt(vol, p_s, goal.position, counter, cfg,
                                                    self.lo, self.hi, self.rng)
             expansions += n
+            fallback = False
+            if not reached:
+                # The filter admitted the goal (it lies in the vehicle's pocket), so a chain
+                # of free voxels reaches it even where the search's lattice has no edge.
+                chain = self.pocket_path(vol, p_s, goal.position)
+                if chain is not None:
+                    path, reached, fallback = chain, True, True
             if tried is None:
-                tried = (goal, path, reached)
+                tried = (goal, path, reached, fallback)
             if reached:
-                tried = (goal, path, reached)
+                tried = (goal, path, reached, fallback)
                 break
-        goal, path, reached = tried
+        goal, path, reached, fallback = tried
         goal_rank = rank if reached else 0
         T_search = time.perf_counter() - t2
         T_query = counter.seconds
@@ -549,8 +637,13 @@ class GainFieldPlanner(ViewPathPlanner):
         t3 = time.perf_counter()
         views = self.views_on_path(vol, nerf, path, goal, reached)
         T_views = time.perf_counter() - t3
-        status = ("ok" if goal_rank == 0 else f"ok: goal was the {goal_rank + 1}. best view (better ones unreachable)") \
-            if reached else "goal unreachable: planned to the nearest reachable node"
+        if not reached:
+            status = "goal unreachable: planned to the nearest reachable node"
+        else:
+            notes = ([f"goal was the {goal_rank + 1}. best view (no path to the better ones)"]
+                     if goal_rank else []) + (["through the free-voxel chain (the search missed it)"]
+                                              if fallback else [])
+            status = "ok: " + "; ".join(notes) if notes else "ok"
         # T_SP is the paper's single-step path planning time (fit, queries, search); T_views
         # (the directions of the path's views) and T_s complete the step's planning time.
         timing = {"T_s": T_s, "T_train": T_train, "T_query": T_query, "T_planner": T_planner,

@@ -286,7 +286,7 @@ def test_quick_mission_of_each_shipped_scene_moves_and_covers_it(name, tmp_path)
     min_path, min_coverage = QUICK_FLOORS[name]
     assert r["status"] == "view budget captured", r.get("error")
     assert r["views_captured"] == 12 and r["collision"] is None
-    assert sum("unreachable" in step["status"] for step in r["steps"]) <= 1
+    assert sum(step["status"].startswith("goal unreachable") for step in r["steps"]) <= 1
     assert r["path_length_m"] >= min_path, r["path_length_m"]
     ev = r["evaluation"]
     assert "surface_error" not in ev and math.isfinite(ev["accuracy_cm"])

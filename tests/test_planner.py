@@ -517,6 +517,65 @@ def test_an_escape_from_the_unobserved_margin_never_enters_the_occupied_inflatio
     assert vol.state_at(down)[0] == 1 and not edges_free(vol, a2, down, 0.4, np.ones(1, bool))[0]
 
 
+def _wall_with_slit(p):
+    """A wall at y = 0 whose opening x in (-0.3, 0.2) leaves, at a 0.2 m inflation, one
+    column of free voxel centres (x = -0.05) through it."""
+    return (np.abs(p[:, 1]) < 0.1) & ~((p[:, 0] > -0.3) & (p[:, 0] < 0.2))
+
+
+class _FakeNerfY(_FakeNerf):
+    def view_uncertainty(self, camera, poses, depth_guesses=None, num_rays=None):
+        return 4.0 + np.asarray(poses)[:, 1, 3]      # grows with y: across the wall
+
+
+def test_a_goal_behind_a_one_voxel_passage_is_reached_through_the_free_voxel_chain():
+    """Childroom seed 0 spent 4 steps in a row 'unreachable': the candidate filter joins
+    free voxels, A* walks a 0.2 m lattice anchored at the vehicle, and a passage one voxel
+    wide joins the first but admits no lattice edge.  The planner then flies the pocket's
+    chain of free voxels, every edge of it free."""
+    lo, hi = np.array([-1.5, -1.5, 0.0]), np.array([1.5, 1.5, 1.5])
+    vol = hand_map(_wall_with_slit, lo=lo, hi=hi)
+    c = cfg(n_loc=60, l_s=2.5, uncertainty_rays=50, filter_rays=50, mlp_epochs=100)
+    planner = GainFieldPlanner(c, CameraModel(40, 40, math.radians(60)), lo, hi, [0.0, 0.0, 0.7], 6.0)
+    p_s, p_g = np.array([0.05, -1.05, 0.75]), np.array([0.05, 1.05, 0.75])
+    slit = np.array([[x, 0.05, 0.75] for x in (-0.15, -0.05, 0.05)])
+    assert vol.free_at(slit, 0.2).tolist() == [False, True, False]
+    assert planner.reachable_mask(vol, p_s)[tuple(vol.index_of(p_g[None])[0][0])]
+    path, reached, _ = informative_astar(vol, p_s, p_g, lambda p: np.zeros(len(p)), c, lo, hi)
+    assert not reached, "no lattice edge through the slit"
+    chain = planner.pocket_path(vol, p_s, p_g)
+    assert np.allclose(chain[0], p_s) and np.allclose(chain[-1], p_g)
+    assert vol.segments_free(chain[:-1], chain[1:], 0.2).all()
+    crossing = chain[np.argmin(np.abs(chain[:, 1]))]
+    assert abs(crossing[0] + 0.05) < 0.05 + 1e-9, "through the slit"
+    L = np.sum(np.linalg.norm(np.diff(chain, axis=0), axis=1))
+    assert L < 1.3 * np.linalg.norm(p_g - p_s), "shortened, not a staircase of voxels"
+    # Behind a closed wall there is no chain: the goal is not in the pocket.
+    closed = hand_map(_solid_wall, lo=lo, hi=hi)
+    assert planner.pocket_path(closed, p_s, p_g) is None
+    # A whole step: the best view lies across the wall; the search misses it, the chain not.
+    r = planner.plan_step(vol, _FakeNerfY(), p_s)
+    assert r.reached_goal and r.goal.position[1] > 0.1, r.status
+    assert "free-voxel chain" in r.status and np.allclose(r.path[-1], r.goal.position)
+    assert vol.segments_free(r.path[:-1], r.path[1:], 0.2).all()
+
+
+def test_a_chain_from_a_start_in_blocked_space_escapes_first_then_keeps_clear():
+    """From a start inside the inflation (the map grew around the vehicle), the chain's
+    first edge is an escape to the nearest free voxel of the pocket (no deeper into either
+    margin); every later edge is free at the full inflation."""
+    vol = hand_map(_solid_wall)
+    planner = GainFieldPlanner(cfg(n_loc=60, l_s=2.5), CameraModel(20, 20), LO, HI, np.zeros(3), 6.0)
+    p_s = np.array([0.02, -0.22, 1.03])      # 0.17 m from the wall's voxels: blocked at 0.2
+    assert not vol.free_at(p_s[None], 0.2)[0]
+    p_g = np.array([-1.45, -1.55, 0.55])
+    chain = planner.pocket_path(vol, p_s, p_g)
+    assert np.allclose(chain[0], p_s) and np.allclose(chain[-1], p_g)
+    assert edges_free(vol, chain[:1], chain[1:2], 0.2, np.ones(1, bool))[0]
+    assert vol.free_at(chain[1:], 0.2).all()
+    assert vol.segments_free(chain[1:-1], chain[2:], 0.2).all()
+
+
 def test_planner_system_stops_a_mission_that_cannot_move_instead_of_spending_its_budget():
     """The planner system alone (FixValue in, Eval out): a core that reaches no goal and
     plans a path of zero length ends the plan with 'done: stuck' after three such steps;
