@@ -20,7 +20,9 @@ One planning step from the current position p_s:
 5. goal p_g = the best sampled view;
 6. informative A* (switch ``planner``: "astar" or "rrt") with cost
    IP = f_d - lambda_gain f_d G (G = mean gain over the path's points; switch ``ip_cost``:
-   plain length) and priority IP + lambda_rank h_d;
+   plain length) and priority IP + lambda_rank h_d; where the search misses a goal, which
+   lies in the vehicle's pocket of free voxels by step 1, the pocket's shortest chain of free
+   voxels (``GainFieldPlanner.pocket_path``);
 7. views on the path every l_view metres (none within l_view / 2 of the goal), plus the
    goal view, each with its best direction from the same gain pipeline.
 
