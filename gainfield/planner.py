@@ -300,7 +300,7 @@ class GainFieldPlanner(ViewPathPlanner):
         when that is free; when it sits in blocked space (the map grew around it), the
         voxels of the nearest free voxel's pocket within inflation + 2 voxels, nearest
         first; empty when there is none."""
-        free, labels = self.free_pockets(vol)
+        _, labels = self.free_pockets(vol)
         idx, inside = vol.index_of(np.asarray(p_s, float)[None])
         if not inside[0]:
             return np.zeros((0, 3), int)
@@ -315,9 +315,8 @@ class GainFieldPlanner(ViewPathPlanner):
         if not len(cand):
             return np.zeros((0, 3), int)
         dist = np.linalg.norm(cand + lo_i - i, axis=1)
-        label = window[tuple(cand[np.argmin(dist)])]
-        cand, dist = cand[window[tuple(cand.T)] == label], dist[window[tuple(cand.T)] == label]
-        return cand[np.argsort(dist, kind="stable")] + lo_i
+        same = window[tuple(cand.T)] == window[tuple(cand[np.argmin(dist)])]
+        return cand[same][np.argsort(dist[same], kind="stable")] + lo_i
 
     def reachable_mask(self, vol: TsdfVolume, p_s: np.ndarray):
         """The vehicle's pocket of free space (:meth:`free_pockets`): where a goal can be
@@ -726,7 +725,7 @@ def _no_deeper(vol: TsdfVolume, a: np.ndarray, b: np.ndarray, inflation: float) 
     """For escape edges a[k] -> b[k]: True where b lies no deeper than a in either part of
     the blocked space (:meth:`TsdfVolume.margins`: occupied space's inflation, unobserved
     space's margin) and does not enter a part that a is outside of."""
-    ok = np.ones(len(np.atleast_2d(b)), bool)
+    ok = vol.index_of(np.atleast_2d(b))[1]     # never out of the map
     for ma, mb in zip(vol.margins(inflation, points=a), vol.margins(inflation, points=b)):
         ok &= mb >= np.minimum(ma, 0.0) - 1e-9
     return ok
