@@ -33,7 +33,20 @@ GOALS = {"psnr": ">= 27", "ssim": ">= 0.85", "accuracy_cm": "<= 2", "completion_
          "completion_ratio": ">= 0.6", "wall_time_total_s": "<= 600"}
 ROWS = [("psnr", "PSNR dB"), ("ssim", "SSIM"), ("depth_l1_cm", "depth L1 cm"),
         ("accuracy_cm", "Acc cm"), ("completion_cm", "Comp cm"), ("completion_ratio", "C.R."),
+        ("surface.whole_surface.completion_cm", "Comp cm, whole"),
+        ("surface.whole_surface.completion_ratio", "C.R., whole"),
+        ("surface.observable_fraction", "observable"),
         ("seen_fraction", "seen fraction"), ("uncertainty_error_spearman", "unc.-error rho")]
+
+
+def figure(record: dict | None, key: str) -> float | None:
+    """``record[key]``, a dotted key read through nested records (None where absent: a run
+    scored before the figure existed)."""
+    for part in key.split("."):
+        if not isinstance(record, dict) or part not in record:
+            return None
+        record = record[part]
+    return record
 
 
 def finished(folder: Path) -> dict | None:
@@ -110,14 +123,16 @@ def main():
         vals, cells = [], []
         for _, r in runs:
             ev = r["evaluation"]
-            x = ev.get(key, float("nan"))
+            x = figure(ev, key)
+            x = float("nan") if x is None else x
             vals.append(x)
             sem = ev.get("images", {}).get(key, {}).get("sem") if key in ("psnr", "ssim", "depth_l1_cm") else None
             cells.append(f"{x:9.3f}" + (f" +-{sem:4.2f}" if sem is not None and math.isfinite(sem) else " " * 7))
         m, h = t_interval(vals)
-        fine = [r["evaluation"].get("fine_tsdf", {}).get(key) for _, r in runs]
+        sub = key.removeprefix("surface.")  # the ceiling's record is a surface record
+        fine = [figure(r["evaluation"].get("fine_tsdf"), key) for _, r in runs]
         fm, _ = t_interval([f for f in fine if f is not None])
-        ceil = [r["evaluation"].get("ceiling", {}).get(key) for _, r in runs]
+        ceil = [figure(r["evaluation"].get("ceiling"), sub) for _, r in runs]
         cm, _ = t_interval([c for c in ceil if c is not None])
         print(f"{label:16s}" + "".join(f"{c:>16s}" for c in cells) + f"{m:10.3f} +- {h:5.3f}"
               + f"{fm:11.3f}" + f"{cm:9.3f}" + f"{paper.get(key, float('nan')):8.2f}"

@@ -13,11 +13,13 @@ What a mission reports, and how (every figure with its spread and its count):
   mean.  LPIPS is not reported: every packaged LPIPS loads its backbone's weights from a
   model hub at first use, which this project's machines cannot reach.
 - **Surfaces** under the crop rule of :mod:`gainfield.metrics` (what is scored is cropped,
-  what it is scored against is not), at equal point density, beside the ceiling (the
-  ground truth scored against a second sample of itself).
-- **Seen fraction**: the share of the ground-truth surface in the evaluation box that at
-  least one keyframe observed (projects into it and agrees with its sensed depth).  A
-  surface no keyframe saw cannot be reconstructed by any model: that part of a
+  what it is scored against is not), at equal point density, Completion over the
+  *observable* ground truth (what some reachable camera position can see), beside the
+  ceiling (the ground truth scored against a second sample of itself) and the figures over
+  the whole surface in the box (``whole_surface``).
+- **Seen fraction**: the share of the observable ground-truth surface in the evaluation box
+  that at least one keyframe observed (projects into it and agrees with its sensed depth).
+  A surface no keyframe saw cannot be reconstructed by any model: that part of a
   completion gap is the planner's.
 - **Uncertainty against error**: over the test views, the Spearman rank correlation
   between a view's mean predicted colour variance and its actual squared colour error

@@ -16,10 +16,19 @@ is scored against*.  With B the scene's evaluation box and B+ the box grown by a
 - Accuracy: mean distance from each reconstructed point **in B** to the **whole**
   ground-truth surface (sampled in B+; a point farther than the margin from every sample
   in B+ is measured to the exact ground-truth mesh);
-- Completion: mean distance from each ground-truth point **in B** to the **whole**
-  reconstruction (sampled in B+);
-- Completion ratio: share of ground-truth points in B closer than the threshold to the
-  reconstruction.
+- Completion: mean distance from each **observable** ground-truth point **in B** to the
+  **whole** reconstruction (sampled in B+);
+- Completion ratio: share of observable ground-truth points in B closer than the threshold
+  to the reconstruction.
+
+*Observable* (:func:`observable_mask`): some position the vehicle can reach (free space of
+the flight volume, connected to the start) sees the point within the sensor's range.  A
+mesh's faces can lie where no camera can ever look: the top of a plinth under the walls
+that stand on it, a roof's underside inside the building, the floor under a cupboard.  No
+method can complete them, so they would only lower every method's Completion by the same
+unreachable amount (a quarter of the cabin's surface in its box, more than a third of
+alexander's).  The figures over the whole surface in B are reported beside them
+(``whole_surface``), as is the observable share.
 
 Both surfaces are sampled at the same density: ``count`` points over the ground truth's
 area in B, and as many points per square metre on everything else (capped at 4 x count
@@ -90,13 +99,21 @@ class SurfaceMetrics:
     num_reconstructed: int
     num_ground_truth: int
     empty: bool = False
+    # Over the whole ground truth in the box, the faces no camera position can see included
+    # (the figures above are over its observable part; see SurfaceEvaluator).
+    completion_whole: float = math.nan
+    completion_ratio_whole: float = math.nan
+    observable_fraction: float = 1.0
 
     def as_dict(self) -> dict:
         """Values in cm (and the ratio), as the paper reports them."""
         return {"accuracy_cm": 100.0 * self.accuracy, "completion_cm": 100.0 * self.completion,
                 "completion_ratio": self.completion_ratio, "threshold_cm": 100.0 * self.threshold,
                 "num_reconstructed_points": self.num_reconstructed,
-                "num_ground_truth_points": self.num_ground_truth, "empty": self.empty}
+                "num_ground_truth_points": self.num_ground_truth, "empty": self.empty,
+                "observable_fraction": self.observable_fraction,
+                "whole_surface": {"completion_cm": 100.0 * self.completion_whole,
+                                  "completion_ratio": self.completion_ratio_whole}}
 
 
 def surface_metrics(reconstructed: np.ndarray, ground_truth: np.ndarray,
@@ -326,28 +343,165 @@ def evaluation_margin(lo, hi) -> float:
 
 
 def protocol_metrics(rec: SurfaceSample, gt: SurfaceSample, threshold: float,
-                     exact_distance=None, margin: float = math.inf) -> SurfaceMetrics:
+                     exact_distance=None, margin: float = math.inf,
+                     observable: np.ndarray | None = None) -> SurfaceMetrics:
     """Accuracy over ``rec``'s points in the box against all of ``gt``'s, completion over
     ``gt``'s points in the box against all of ``rec``'s (see the module docstring).
     ``exact_distance`` (points -> distances to the true surface) replaces the sampled
-    distance of reconstructed points farther than ``margin`` from every sample."""
+    distance of reconstructed points farther than ``margin`` from every sample.
+    ``observable`` (over ``gt``'s points in the box): Completion and its ratio average
+    over these only; the figures over all of them are kept as ``*_whole``."""
     if threshold <= 0:
         raise MetricsError(f"surface metrics: threshold must be positive, got {threshold}")
     gt_in = gt.points[gt.inside]
     if len(gt_in) == 0:
         raise MetricsError("surface metrics: the ground truth has no point in the evaluation box "
                            "(is the evaluation box around the scene?)")
+    keep = np.ones(len(gt_in), bool) if observable is None else np.asarray(observable, bool)
+    if keep.shape != (len(gt_in),):
+        raise MetricsError(f"surface metrics: the observable mask has shape {keep.shape}, "
+                           f"expected ({len(gt_in)},): one flag per ground-truth point in the box")
+    if not keep.any():
+        raise MetricsError("surface metrics: no ground-truth point in the evaluation box is "
+                           "observable from the flight volume")
+    share = float(keep.mean())
     rec_in = rec.points[rec.inside]
     if len(rec_in) == 0:
-        return SurfaceMetrics(math.inf, math.inf, 0.0, threshold, 0, len(gt_in), empty=True)
+        return SurfaceMetrics(math.inf, math.inf, 0.0, threshold, 0, int(keep.sum()), empty=True,
+                              completion_whole=math.inf, completion_ratio_whole=0.0,
+                              observable_fraction=share)
     d_acc, _ = cKDTree(gt.points).query(rec_in, workers=-1)
     if exact_distance is not None:
         far = d_acc > margin
         if far.any():
             d_acc[far] = np.minimum(d_acc[far], exact_distance(rec_in[far]))
     d_comp, _ = cKDTree(rec.points).query(gt_in, workers=-1)
-    return SurfaceMetrics(float(d_acc.mean()), float(d_comp.mean()),
-                          float((d_comp < threshold).mean()), threshold, len(rec_in), len(gt_in))
+    return SurfaceMetrics(float(d_acc.mean()), float(d_comp[keep].mean()),
+                          float((d_comp[keep] < threshold).mean()), threshold, len(rec_in),
+                          int(keep.sum()), completion_whole=float(d_comp.mean()),
+                          completion_ratio_whole=float((d_comp < threshold).mean()),
+                          observable_fraction=share)
+
+
+OBSERVABLE_RAYS = 256   # directions tried from each ground-truth point (see observable_mask)
+_OBSERVABLE_VERSION = 1  # bump when the rule changes: the disk cache keys on it
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _reaches(origins, directions, t_min, t_max, lo, voxel, reachable, step):
+    """Per ray: does the segment o + t d, t in [t_min, t_max[i]), pass through a voxel of
+    the boolean grid ``reachable`` (voxel ``voxel``, corner ``lo``)?  Sampled every
+    ``step`` along the ray; stops at the first such sample."""
+    n = origins.shape[0]
+    out = np.zeros(n, np.bool_)
+    nx, ny, nz = reachable.shape
+    for i in numba.prange(n):
+        t = t_min
+        while t < t_max[i]:
+            ix = int(math.floor((origins[i, 0] + t * directions[i, 0] - lo[0]) / voxel))
+            iy = int(math.floor((origins[i, 1] + t * directions[i, 1] - lo[1]) / voxel))
+            iz = int(math.floor((origins[i, 2] + t * directions[i, 2] - lo[2]) / voxel))
+            if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz and reachable[ix, iy, iz]:
+                out[i] = True
+                break
+            t += step
+    return out
+
+
+def reachable_space(scene) -> tuple[np.ndarray, np.ndarray, float]:
+    """Where the vehicle's camera can be: (grid (nx, ny, nz) bool, its corner lo, voxel).
+
+    The voxels (the coarse TSDF's ``planning.l_res``) of the flight volume whose centre
+    keeps the vehicle clearance from the ground truth, face-connected to the start's voxel
+    (or to the free voxel nearest the start): space sealed off by surfaces (the inside of
+    a closed building) is not reachable however large it is."""
+    from scipy import ndimage
+
+    lo, hi = scene.flight_bounds()
+    voxel = float(scene.config.planning.l_res)
+    shape = np.maximum(np.ceil((hi - lo) / voxel).astype(int), 1)
+    axes = [lo[k] + voxel * (np.arange(shape[k]) + 0.5) for k in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    free = (scene.clearance(centres) >= float(scene.config.vehicle_clearance)).reshape(tuple(shape))
+    if not free.any():
+        raise MetricsError(f"scene '{scene.name}': no voxel of the flight volume {lo.tolist()} - "
+                           f"{hi.tolist()} keeps the vehicle clearance of "
+                           f"{scene.config.vehicle_clearance} m from the surfaces")
+    labels, _ = ndimage.label(free)
+    start, _ = scene.start_pose()
+    flat = np.flatnonzero(free.ravel())
+    nearest = flat[np.argmin(np.linalg.norm(centres[flat] - start, axis=1))]
+    return labels == labels.ravel()[nearest], lo, voxel
+
+
+def _observable_key(scene, points, rays, seed) -> str:
+    import hashlib
+
+    mesh = scene.ground_truth_mesh()
+    c = scene.config
+    h = hashlib.sha256()
+    for a in (np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64),
+              np.asarray(points, np.float64), *scene.flight_bounds(), scene.start_pose()[0]):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(repr((_OBSERVABLE_VERSION, float(c.vehicle_clearance), float(c.planning.l_res),
+                   float(c.camera.depth_min), float(c.camera.depth_max), int(rays), int(seed))).encode())
+    return h.hexdigest()[:24]
+
+
+def observable_mask(scene, points: np.ndarray, rays: int = OBSERVABLE_RAYS, seed: int = 0,
+                    cache: bool = True) -> np.ndarray:
+    """Which ground-truth points (N, 3) some camera position could see: True where one of
+    ``rays`` seeded random directions (drawn anew for each point) leaves the point and,
+    before it meets a surface and within the sensor's range [depth_min, depth_max], passes
+    through reachable space (:func:`reachable_space`).  The faces no position can see (a
+    plinth's top under the walls that stand on it, a roof's underside inside the building,
+    the floor under a cupboard) are False.
+
+    A point visible only through a cone narrower than ~4 pi / ``rays`` sr can be missed
+    (counted unobservable); on the cabin the observable share reads 0.735 / 0.737 / 0.741 /
+    0.745 with 32 / 64 / 128 / 256 rays.  The result is cached on disk (``$GAINFIELD_CACHE``
+    or ``~/.cache/gainfield``), keyed by the mesh, the points and every input above."""
+    import open3d as o3d
+
+    from gainfield.scene import _cache_dir
+
+    pts = np.ascontiguousarray(np.asarray(points, np.float64).reshape(-1, 3))
+    if len(pts) == 0:
+        return np.zeros(0, bool)
+    path = _cache_dir() / "observable" / f"{scene.name}-{_observable_key(scene, pts, rays, seed)}.npy"
+    if cache and path.is_file():
+        mask = np.load(path)
+        if mask.shape == (len(pts),):
+            return mask
+    reachable, lo, voxel = reachable_space(scene)
+    cam = scene.config.camera
+    raycaster = scene._raycasting_scene()
+    rng = np.random.default_rng(seed)
+    eps = 1e-3 * voxel   # off the point's own face before the ray cast
+    # past the sensor's range, or past where the ray has left the (convex) flight volume
+    f_lo, f_hi = scene.flight_bounds()
+    reach = np.minimum(float(cam.depth_max), np.linalg.norm(pts - 0.5 * (f_lo + f_hi), axis=1)
+                       + float(np.linalg.norm(f_hi - f_lo)))
+    seen = np.zeros(len(pts), bool)
+    for _ in range(int(rays)):
+        todo = np.flatnonzero(~seen)
+        if len(todo) == 0:
+            break
+        d = rng.normal(size=(len(todo), 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o = pts[todo] + eps * d
+        hit = raycaster.cast_rays(o3d.core.Tensor(np.hstack([o, d]).astype(np.float32)))["t_hit"].numpy()
+        t_max = np.minimum(np.where(np.isfinite(hit), hit.astype(np.float64), np.inf), reach[todo])
+        seen[todo[_reaches(o, d, float(cam.depth_min), t_max, lo, voxel, reachable, 0.5 * voxel)]] = True
+    if cache:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npy")
+            np.save(tmp, seen)
+            tmp.replace(path)
+        except OSError:
+            pass  # a read-only cache only costs the recomputation
+    return seen
 
 
 MIN_AREA_FRACTION = 0.05  # below this share of the ground truth's area a mesh is "near-empty"
@@ -355,9 +509,12 @@ MIN_AREA_FRACTION = 0.05  # below this share of the ground truth's area a mesh i
 
 class SurfaceEvaluator:
     """The ground-truth side of the surface protocol for one scene, sampled once (seeded,
-    independent of any mission): scores reconstructed meshes and states the ceiling."""
+    independent of any mission): scores reconstructed meshes and states the ceiling.
+    ``observable=False`` averages Completion over every ground-truth point in the box (the
+    ``whole_surface`` figures become the headline ones)."""
 
-    def __init__(self, scene, count: int = 300_000, seed: int = 0, threshold: float | None = None):
+    def __init__(self, scene, count: int = 300_000, seed: int = 0, threshold: float | None = None,
+                 observable: bool = True):
         self.scene = scene
         self.lo, self.hi = scene.evaluation_bounds()
         self.margin = evaluation_margin(self.lo, self.hi)
@@ -370,11 +527,14 @@ class SurfaceEvaluator:
             raise MetricsError(f"scene '{scene.name}': no ground-truth surface inside the "
                                f"evaluation box {self.lo.tolist()} - {self.hi.tolist()}")
         self.density = self.count / self.gt.area_in_box
+        self.observable = (observable_mask(scene, self.gt.points[self.gt.inside])
+                           if observable else np.ones(int(self.gt.inside.sum()), bool))
 
     @property
     def ground_truth_points(self) -> np.ndarray:
-        """The ground-truth samples inside the box (what completion is averaged over)."""
-        return self.gt.points[self.gt.inside]
+        """The observable ground-truth samples inside the box (what completion is averaged
+        over)."""
+        return self.gt.points[self.gt.inside][self.observable]
 
     def sample(self, mesh, seed: int = 1) -> SurfaceSample:
         return sample_surface_protocol(mesh, self.lo, self.hi, self.margin, density=self.density,
@@ -386,7 +546,8 @@ class SurfaceEvaluator:
 
     def score_sample(self, sample: SurfaceSample) -> SurfaceMetrics:
         return protocol_metrics(sample, self.gt, self.threshold,
-                                exact_distance=self.scene.distance_to_surface, margin=self.margin)
+                                exact_distance=self.scene.distance_to_surface, margin=self.margin,
+                                observable=self.observable)
 
     def coverage_error(self, sample: SurfaceSample) -> str | None:
         """Why a reconstruction's surface figures would mean nothing, or None: a mesh whose

@@ -23,7 +23,8 @@ class _Config:
 
 
 class StandInScene:
-    """The part of a Scene the surface protocol reads: a mesh and an evaluation box."""
+    """The part of a Scene the surface protocol reads: a mesh and an evaluation box.  It has
+    no flight volume, so its evaluators score the whole surface (``observable=False``)."""
 
     def __init__(self, mesh, lo, hi, threshold=0.01):
         self.name = "stand-in"
@@ -74,7 +75,7 @@ def test_sphere_against_shifted_sphere_known_answer():
     rec_mesh = gt_mesh.copy()
     rec_mesh.apply_translation((delta, 0.0, 0.0))
     scene = StandInScene(gt_mesh, [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], threshold=0.05)
-    ev = SurfaceEvaluator(scene, count=60_000, seed=0)
+    ev = SurfaceEvaluator(scene, count=60_000, seed=0, observable=False)
     m = ev.score(rec_mesh)
     # second-order terms (r - sqrt(r^2 - delta^2 ...)) and sampling add ~2 mm
     assert m.accuracy == pytest.approx(delta / 2, abs=0.004)
@@ -94,7 +95,7 @@ def test_crop_rule_scores_a_floor_against_the_whole_ground_truth():
     wall.apply_translation((0.0, 0.0, 0.5))
     gt = trimesh.util.concatenate([ground, wall])
     scene = StandInScene(gt, [-1.0, -1.0, 0.02], [1.0, 1.0, 1.2], threshold=0.01)
-    ev = SurfaceEvaluator(scene, count=60_000, seed=0)
+    ev = SurfaceEvaluator(scene, count=60_000, seed=0, observable=False)
     floor = trimesh.creation.box(extents=(2.0, 2.0, 1e-4))
     floor.apply_translation((0.0, 0.0, 0.03))
     rec = trimesh.util.concatenate([floor, wall])
@@ -112,7 +113,7 @@ def test_far_floater_is_measured_to_the_exact_surface():
     to the nearest sample inside the grown box."""
     plane = trimesh.creation.box(extents=(10.0, 10.0, 1e-4))
     scene = StandInScene(plane, [-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])
-    ev = SurfaceEvaluator(scene, count=20_000, seed=0)
+    ev = SurfaceEvaluator(scene, count=20_000, seed=0, observable=False)
     floater = trimesh.creation.box(extents=(0.1, 0.1, 1e-4))
     floater.apply_translation((0.0, 0.0, 0.4))
     m = ev.score(floater)
@@ -310,7 +311,7 @@ def test_a_near_empty_mesh_is_an_evaluation_error_not_a_number():
     floor.apply_translation((0.0, 0.0, -0.005))  # top face: the plane z = 0, 4 m^2
     scene = StandInScene(floor, [-1.0, -1.0, -0.1], [1.0, 1.0, 0.1], threshold=0.05)
     ev = Evaluation.__new__(Evaluation)  # the surface side only: no test views to render
-    ev.surface = SurfaceEvaluator(scene, count=20_000, seed=0)
+    ev.surface = SurfaceEvaluator(scene, count=20_000, seed=0, observable=False)
 
     def patch(side):
         m = trimesh.creation.box(extents=(side, side, 1e-3))
@@ -375,3 +376,57 @@ def test_upsampled_depth_is_bilinear_on_smooth_surfaces_and_nearest_at_edges_and
     assert np.array_equal(upsample_depth(step, 1), step)
     with pytest.raises(ValueError, match="factor must be a positive integer, got 1.5"):
         upsample_depth(step, 1.5)
+
+
+def _plinth_scene(tmp_path):
+    """A 2 m cube standing on a 3 x 3 x 0.2 m plinth on the ground: the plinth's top under
+    the cube and the cube's bottom (4 m^2 each) face each other inside the solids, where no
+    camera can look; the cube's inside is free space no flight can reach."""
+    from gainfield.scene import load_scene
+
+    ground = trimesh.Trimesh([[-8, -8, 0], [8, -8, 0], [8, 8, 0], [-8, 8, 0]], [[0, 1, 2], [0, 2, 3]])
+    plinth = trimesh.creation.box(extents=(3.0, 3.0, 0.2))
+    plinth.apply_translation((0.0, 0.0, 0.1))
+    cube = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    cube.apply_translation((0.0, 0.0, 1.2))
+    mesh_path = tmp_path / "plinth.ply"
+    trimesh.util.concatenate([ground, plinth, cube]).export(mesh_path)
+    ov = tmp_path / "plinth.yaml"
+    ov.write_text("evaluation_box: {min: [-2.0, -2.0, 0.05], max: [2.0, 2.0, 2.5]}\n"
+                  "completion_threshold: 0.05\n")
+    return load_scene(mesh_path, overrides=ov), cube
+
+
+def test_faces_no_camera_can_reach_are_left_out_of_completion(tmp_path, monkeypatch):
+    """Observable: 5 m^2 of plinth top around the cube, 2.4 of plinth sides, 16 + 4 of the
+    cube: 27.4 of 35.4 m^2 (0.774).  A reconstruction of the cube without its bottom covers
+    its 20 m^2 and, within the 5 cm threshold, a strip of 8 m x 5 cm = 0.4 m^2 of the
+    plinth's top around it: C.R. 20.4 / 27.4 = 0.745 over the observable surface; over the
+    whole the same strips inside the solids count too (0.8 m^2): 21.2 / 35.4 = 0.599.
+    Rays from the hidden faces up into the cube meet free space there, so only the rule
+    that the space must connect to the start keeps them out."""
+    monkeypatch.setenv("GAINFIELD_CACHE", str(tmp_path / "cache"))
+    from gainfield.metrics import SurfaceEvaluator, observable_mask
+
+    scene, cube = _plinth_scene(tmp_path)
+    ev = SurfaceEvaluator(scene, count=60_000, seed=0)
+    assert ev.observable.mean() == pytest.approx(27.4 / 35.4, abs=0.015)
+    pts = ev.gt.points[ev.gt.inside]
+    under = (np.abs(pts[:, 2] - 0.2) < 1e-6) & (np.abs(pts[:, :2]).max(axis=1) < 0.999)
+    ring = (np.abs(pts[:, 2] - 0.2) < 1e-6) & (np.abs(pts[:, :2]).max(axis=1) > 1.05)
+    assert under.sum() > 1000 and not ev.observable[under].any()
+    assert ev.observable[ring].mean() > 0.99
+    open_cube = trimesh.Trimesh(cube.vertices, cube.faces[cube.triangles_center[:, 2] > 0.21])
+    m = ev.score(open_cube)
+    assert m.completion_ratio == pytest.approx(20.4 / 27.4, abs=0.02)
+    assert m.completion_ratio_whole == pytest.approx(21.2 / 35.4, abs=0.02)
+    assert m.as_dict()["whole_surface"]["completion_ratio"] == m.completion_ratio_whole
+    # the ceiling is read over the same observable points; the whole-surface evaluator
+    # keeps every point
+    assert ev.ceiling().completion_ratio > 0.99
+    whole = SurfaceEvaluator(scene, count=60_000, seed=0, observable=False)
+    assert whole.observable.all()
+    assert whole.score(open_cube).completion_ratio == pytest.approx(m.completion_ratio_whole, abs=1e-9)
+    # cached on disk: the same answer again, read back
+    assert (tmp_path / "cache" / "observable").is_dir()
+    assert np.array_equal(observable_mask(scene, pts), ev.observable)
