@@ -421,17 +421,20 @@ def reachable_space(scene) -> tuple[np.ndarray, np.ndarray, float]:
     voxel = float(scene.config.planning.l_res)
     shape = np.maximum(np.ceil((hi - lo) / voxel).astype(int), 1)
     axes = [lo[k] + voxel * (np.arange(shape[k]) + 0.5) for k in range(3)]
-    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    free = (scene.clearance(centres) >= float(scene.config.vehicle_clearance)).reshape(tuple(shape))
+    free = np.zeros(tuple(shape), bool)
+    gy, gz = np.meshgrid(axes[1], axes[2], indexing="ij")
+    for i, x in enumerate(axes[0]):   # a slab at a time: the centres of a large grid stay small
+        slab = np.stack([np.full(gy.size, x), gy.ravel(), gz.ravel()], axis=1)
+        free[i] = (scene.clearance(slab) >= float(scene.config.vehicle_clearance)).reshape(gy.shape)
     if not free.any():
         raise MetricsError(f"scene '{scene.name}': no voxel of the flight volume {lo.tolist()} - "
                            f"{hi.tolist()} keeps the vehicle clearance of "
                            f"{scene.config.vehicle_clearance} m from the surfaces")
     labels, _ = ndimage.label(free)
     start, _ = scene.start_pose()
-    flat = np.flatnonzero(free.ravel())
-    nearest = flat[np.argmin(np.linalg.norm(centres[flat] - start, axis=1))]
-    return labels == labels.ravel()[nearest], lo, voxel
+    idx = np.argwhere(free)
+    nearest = idx[np.argmin(np.linalg.norm(lo + voxel * (idx + 0.5) - start, axis=1))]
+    return labels == labels[tuple(nearest)], lo, voxel
 
 
 def _observable_key(scene, points, rays, seed) -> str:
