@@ -292,7 +292,9 @@ def test_quick_mission_of_each_shipped_scene_moves_and_covers_it(name, tmp_path)
     assert "surface_error" not in ev and math.isfinite(ev["accuracy_cm"])
     scene = load_scene(name)
     threshold = max(scene.config.completion_threshold, 2 * ev["mesh_voxel_m"])
-    coverage = SurfaceEvaluator(scene, count=QUICK_POINTS[name], seed=0, threshold=threshold).score(
-        trimesh.load(tmp_path / "mesh.ply")).completion_ratio
+    # over the whole surface in the box, as the floors were measured (before the protocol's
+    # observable surface, which reads higher)
+    coverage = SurfaceEvaluator(scene, count=QUICK_POINTS[name], seed=0, threshold=threshold,
+                                observable=False).score(trimesh.load(tmp_path / "mesh.ply")).completion_ratio
     print(f"{name}: path {r['path_length_m']:.1f} m, coverage {coverage:.3f} at {100 * threshold:.1f} cm")
     assert coverage >= min_coverage, (coverage, threshold)
