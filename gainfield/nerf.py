@@ -79,7 +79,7 @@ class NerfConfig:
     init_density: float = 0.5    # per metre, "fog" where nothing was seen
     init_variance: float = 0.3
     min_variance: float = 1e-3
-    recent_keyframes: int = 3    # half of every batch comes from the newest ones
+    recent_keyframes: int = 3    # half of every batch comes from the newest ones (0: none)
     uncertainty_rays: int = 1000
     weighted_uncertainty: bool = True  # False: the reference code's unweighted sum
     # Planning's view uncertainty skips the colour branch at samples of smaller weight
@@ -673,7 +673,7 @@ class Nerf:
         """n rays: half from the newest keyframes, half from all (uniform pixels)."""
         K = len(self.keyframes)
         recent = min(self.cfg.recent_keyframes, K)
-        n_recent = n // 2 if K > recent else n
+        n_recent = 0 if recent <= 0 else (n // 2 if K > recent else n)
         ks = np.concatenate([self.rng.integers(K - recent, K, n_recent),
                              self.rng.integers(0, K, n - n_recent)])
         o, d, rgb, depth = [], [], [], []

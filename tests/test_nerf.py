@@ -126,6 +126,18 @@ def test_two_runs_with_one_seed_give_identical_losses(box_scene):
     assert nerf.train(30) != runs[0]
 
 
+def test_batches_draw_half_from_the_newest_keyframes_or_none_at_recent_zero(box_scene):
+    """recent_keyframes 3 of 6 keyframes: half of a batch from the last three (the rest
+    uniform over all); 0: every ray uniform over all (it used to raise: an empty range)."""
+    for recent, newest_share in ((3, 0.75), (0, 0.5)):
+        nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 6), recent_keyframes=recent)
+        o, _, _, _ = nerf._batch(4000)
+        origins = np.array([kf.X_WC[:3, 3] for kf in nerf.keyframes], np.float32)
+        k = np.argmin(np.linalg.norm(o.numpy()[:, None, :] - origins[None], axis=2), axis=1)
+        assert np.mean(k >= 3) == pytest.approx(newest_share, abs=0.03)
+        assert math.isfinite(nerf.train_step())
+
+
 def test_annealed_training_decays_the_rates_to_lr_end_and_restores_them(box_scene):
     torch.set_num_threads(1)
     nerf, _ = _nerf_with(box_scene, _views(0.0, math.pi, 4), seed=7)
