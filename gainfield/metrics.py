@@ -463,8 +463,9 @@ def observable_mask(scene, points: np.ndarray, rays: int = OBSERVABLE_RAYS, seed
     A point visible only through a cone narrower than ~4 pi / ``rays`` sr can be missed
     (counted unobservable): the observable share reads 0.731 / 0.737 / 0.743 / 0.746 / 0.749
     with 32 / 64 / 128 / 256 / 512 rays on the cabin, 0.618 / 0.619 / 0.619 / 0.619 / 0.620
-    on alexander, 0.861 / 0.869 / 0.873 / 0.875 / 0.877 on the childroom.  The result is cached on disk (``$GAINFIELD_CACHE``
-    or ``~/.cache/gainfield``), keyed by the mesh, the points and every input above."""
+    on alexander, 0.861 / 0.869 / 0.873 / 0.875 / 0.877 on the childroom.  The result is
+    cached on disk (``$GAINFIELD_CACHE`` or ``~/.cache/gainfield``), keyed by the mesh, the
+    points and every input above."""
     import open3d as o3d
 
     from gainfield.scene import _cache_dir
